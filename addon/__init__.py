@@ -1,0 +1,1 @@
+"""The Blender side of Turntable Scanner: everything that touches bpy."""

@@ -1,0 +1,171 @@
+"""Capture: render the turntable sequence into a scan directory, one frame at a time.
+
+`ScanJob.step()` renders one frame, writes it atomically, and feeds it to the reconstruction
+in-process (the frame is read back from disk: in background mode Render Result holds no pixels).
+The command line loops over step(); the UI calls it from a timer. Frames already on disk are
+reused on --resume, so a cancelled or crashed scan loses nothing.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+
+import bpy
+import numpy as np
+
+from ..core import pipeline
+from ..core.errors import InputError
+from ..core.images import read_frame
+from ..core.mesh_io import TriMesh, write_mesh
+from ..core.progress import Progress
+from ..core.scan_format import SCAN_JSON, Frame, Scan, save_scan, scan_to_dict
+from ..core.timing import StageTimer
+from . import rig as rigmod
+
+FRAME_DIR = "frames"
+
+
+def frame_name(i: int) -> str:
+    return f"{FRAME_DIR}/laser_{i:04d}.tif"
+
+
+def _comparable(d: dict) -> dict:
+    """The parts of scan.json that must match for --resume to continue the same scan."""
+    return {k: d.get(k) for k in ("image", "camera", "lasers", "turntable", "frames")}
+
+
+class ScanJob:
+    """One pose of one object: rig built, scan.json written, frames rendered by step()."""
+
+    def __init__(self, scene, ob, out_dir, preset: dict, resume: bool = False, pose_index: int = 0,
+                 progress_stream=None, object_name: str | None = None):
+        self.scene, self.ob, self.preset = scene, ob, preset
+        self.out_dir = Path(out_dir)
+        self.scan_dir = self.out_dir / f"scan_{pose_index:02d}"
+        self.timer = StageTimer()
+        cap = preset["capture"]
+        n = int(cap.get("frames", 400))
+        self.geo = rigmod.create_rig(scene, ob, preset)
+        frames = [Frame(i, frame_name(i), 360.0 * i / n, 0) for i in range(n)]
+        render = {"engine": scene.render.engine, "samples": int(cap.get("samples", 4)),
+                  "resolution_percent": int(cap.get("resolution_percent", 100)),
+                  "view_transform": scene.view_settings.view_transform, "file_format": "TIFF 16-bit linear",
+                  "blender": bpy.app.version_string, "preset": preset.get("name")}
+        self.scan = Scan(camera=self.geo.camera, lasers=[self.geo.laser], turntable=self.geo.turntable,
+                         frames=frames, encoding="linear", units="m", render=render,
+                         truth={"mesh": "../truth.ply", "pose": np.eye(4).tolist()},
+                         source={"object": object_name or ob.name}, root=self.scan_dir)
+        self._check_out_dir(resume)
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        (self.scan_dir / FRAME_DIR).mkdir(parents=True, exist_ok=True)
+        self._write_truth()
+        save_scan(self.scan, self.scan_dir)
+        self.builder = pipeline.CloudBuilder(self.scan, preset["reconstruct"], self.timer)
+        self.index = 0
+        self.rendered = 0
+        self.reused = 0
+        self.render_seconds = []
+        self.progress = Progress(n, "frame", progress_stream)
+
+    def _check_out_dir(self, resume: bool):
+        existing = self.scan_dir / SCAN_JSON
+        if not existing.exists():
+            return
+        if not resume:
+            raise InputError(f"already holds a scan ({existing}); pass --resume to continue it, or choose "
+                             "an empty --out directory", self.out_dir)
+        old = json.loads(existing.read_text())
+        new = json.loads(json.dumps(scan_to_dict(self.scan)))
+        if _comparable(old) != _comparable(new):
+            raise InputError("holds a different scan (other object, rig, preset or frame count) than this "
+                             "command would make; --resume only continues the same scan", existing)
+
+    def _write_truth(self):
+        verts, faces = rigmod.mesh_arrays(self.ob)
+        write_mesh(TriMesh(verts, faces), self.out_dir / "truth.ply")
+
+    @property
+    def total(self) -> int:
+        return len(self.scan.frames)
+
+    @property
+    def done(self) -> bool:
+        return self.index >= self.total
+
+    def _frame_on_disk(self, path: Path) -> bool:
+        if not path.exists():
+            return False
+        try:
+            read_frame(path, self.scan.camera.width, self.scan.camera.height)
+            return True
+        except InputError:
+            path.unlink()  # a truncated frame from a crash: render it again
+            return False
+
+    def step(self) -> bool:
+        """Render (or reuse) the next frame and feed it to the reconstruction. False when done."""
+        if self.done:
+            return False
+        frame = self.scan.frames[self.index]
+        path = self.scan.frame_path(frame)
+        if self._frame_on_disk(path):
+            self.builder.read_and_add(frame)
+            self.reused += 1
+            note = "on disk"
+        else:
+            t0 = time.perf_counter()
+            with self.timer.stage("render"):
+                rigmod.set_turntable_angle(frame.angle_deg)
+                tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}.tif")
+                self.scene.render.filepath = str(tmp)
+                bpy.ops.render.render(write_still=True, scene=self.scene.name)
+                if not tmp.exists():
+                    raise RuntimeError(f"Blender rendered frame {frame.index} but wrote no file {tmp}")
+                os.replace(tmp, path)
+            self.render_seconds.append(time.perf_counter() - t0)
+            self.builder.read_and_add(frame)
+            self.rendered += 1
+            note = f"{self.render_seconds[-1]:.1f} s"
+        self.index += 1
+        self.progress.step(note)
+        return not self.done
+
+    def run(self) -> None:
+        while self.step():
+            pass
+
+    def reconstruct(self, progress_stream=None) -> dict:
+        rigmod.set_turntable_angle(0.0)
+        report = pipeline.reconstruct(self.scan_dir, self.preset, out_dir=self.out_dir,
+                                      progress_stream=progress_stream, timer=self.timer, builder=self.builder)
+        secs = self.render_seconds[1:] or self.render_seconds  # first frame includes shader compilation
+        report["capture"] = {"frames_rendered": self.rendered, "frames_reused": self.reused,
+                             "first_frame_s": round(self.render_seconds[0], 3) if self.render_seconds else None,
+                             "seconds_per_frame": round(float(np.mean(secs)), 3) if secs else None,
+                             "engine": self.scene.render.engine}
+        from ..core.scan_format import write_json_atomic
+        write_json_atomic(self.out_dir / "report.json", report)
+        return report
+
+
+def reset_scene():
+    """An empty scene for headless scans (keeps registered classes)."""
+    bpy.ops.wm.read_homefile(use_empty=True)
+    return bpy.context.scene
+
+
+def scan_file(mesh_spec: str, out_dir, preset: dict, resume: bool = False, progress_stream=None,
+              reconstruct: bool = True) -> dict:
+    """Headless scan of a mesh file (or 'suzanne'): new scene, rig, frames, reconstruction, report."""
+    out_dir = Path(out_dir).resolve()
+    scene = reset_scene()
+    ob = rigmod.mesh_object_from_file(mesh_spec)
+    name = "suzanne" if mesh_spec.lower() == "suzanne" else Path(mesh_spec).stem
+    job = ScanJob(scene, ob, out_dir, preset, resume=resume, progress_stream=progress_stream, object_name=name)
+    job.run()
+    if not reconstruct:
+        return {"scan_dir": str(job.scan_dir)}
+    return job.reconstruct(progress_stream)

@@ -1,0 +1,152 @@
+"""The one command-line parser, reachable two ways:
+
+- `turntable-scanner ...` (console command in the project's .venv, Blender as a Python module);
+- `blender --background --command turntable_scanner ...` (registered on enable).
+
+Exit codes: 0 success; 1 internal error (one-line summary, traceback with --debug); 2 usage or
+input error (names the file and field); 3 finished, but a result is flagged (the mesh fails the
+2020 report's accuracy rule against the given ground truth).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import traceback
+from pathlib import Path
+
+EXIT_OK, EXIT_INTERNAL, EXIT_INPUT, EXIT_FLAGGED = 0, 1, 2, 3
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="turntable-scanner",
+                                description="Simulated laser-stripe turntable 3D scanner and reconstruction.")
+    p.add_argument("--debug", action="store_true", help="print tracebacks of internal errors")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    s = sub.add_parser("scan", help="render a turntable scan of a mesh, reconstruct it and report accuracy")
+    s.add_argument("mesh", metavar="MESH", help="PLY/OBJ/STL/glTF file, or 'suzanne' for Blender's monkey")
+    s.add_argument("--out", required=True, type=Path, help="result directory (created)")
+    s.add_argument("--preset", default="default", help="preset name in presets/ or a .json path (default: default)")
+    s.add_argument("--frames", type=int, help="frames per turn (overrides the preset)")
+    s.add_argument("--resolution", type=int, metavar="PCT", help="resolution percentage of the preset's image size")
+    s.add_argument("--engine", choices=("eevee", "cycles"), help="render engine (overrides the preset)")
+    s.add_argument("--samples", type=int, help="render samples per pixel (overrides the preset)")
+    s.add_argument("--resume", action="store_true", help="continue a scan in --out from the frames on disk")
+    s.add_argument("--no-reconstruct", action="store_true", help="only render the frames and scan.json")
+
+    r = sub.add_parser("reconstruct", help="reconstruct from the frames already in a scan or result directory")
+    r.add_argument("dir", metavar="DIR", type=Path, help="a scan directory (scan.json) or a result directory (scan_NN/)")
+    r.add_argument("--out", type=Path, help="where to write cloud, mesh and report (default: DIR)")
+    r.add_argument("--preset", default="default", help="preset whose reconstruct settings to use")
+    r.add_argument("--truth", type=Path, help="ground-truth mesh (default: DIR/truth.ply when present)")
+
+    e = sub.add_parser("evaluate", help="accuracy of a mesh against a ground-truth mesh")
+    e.add_argument("--truth", required=True, type=Path, help="ground-truth mesh")
+    e.add_argument("--mesh", required=True, type=Path, help="reconstructed mesh")
+    e.add_argument("--json", type=Path, help="also write the numbers to this JSON file")
+
+    sub.add_parser("presets", help="list the presets")
+    return p
+
+
+def _preset(args):
+    from ..core.presets import load_preset, with_overrides
+    preset = load_preset(args.preset)
+    return with_overrides(preset, **{
+        "capture.frames": getattr(args, "frames", None),
+        "capture.resolution_percent": getattr(args, "resolution", None),
+        "capture.engine": getattr(args, "engine", None),
+        "capture.samples": getattr(args, "samples", None),
+    })
+
+
+def _summary(report: dict, out: Path) -> str:
+    lines = [f"Result in {out}"]
+    acc = report.get("accuracy")
+    if acc:
+        lines.append(f"  accuracy (2 % of L = {acc['threshold']:.4g}): forward {acc['forward_pct']:.2f} %, "
+                     f"backward {acc['backward_pct']:.2f} %, total {acc['total_pct']:.2f} %; "
+                     f"max forward error {acc['forward']['max_pct_L']:.3f} % of L; "
+                     f"F-score at 0.5 % of L {acc['fscore_0_5pct']:.2f} %; "
+                     f"{'passes' if acc['passes_report_rule'] else 'FAILS'} the 2020 report's rule")
+    cap = report.get("capture")
+    if cap and cap.get("seconds_per_frame") is not None:
+        lines.append(f"  capture: {cap['frames_rendered']} frames rendered, {cap['frames_reused']} reused, "
+                     f"{cap['seconds_per_frame']:.2f} s per frame ({cap['engine']}), first frame {cap['first_frame_s']:.1f} s")
+    lines.append("  stage timings (s): " + ", ".join(f"{k} {v:.2f}" for k, v in report["timings_s"].items()))
+    lines.append(f"  points: {report['points']}")
+    lines.append("  outputs: " + ", ".join(str(out / v) for v in report["outputs"].values()))
+    return "\n".join(lines)
+
+
+def _flagged(report: dict) -> bool:
+    acc = report.get("accuracy")
+    return bool(acc) and not acc["passes_report_rule"]
+
+
+def run(argv) -> int:
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # argparse exits 2 on usage errors, 0 on --help
+        return int(exc.code or 0)
+    from ..core.errors import InputError
+    try:
+        if args.command == "presets":
+            from ..core.presets import available, load_preset
+            for name in available():
+                print(f"{name:12s} {load_preset(name)['description']}")
+            return EXIT_OK
+        if args.command == "evaluate":
+            from ..core.evaluate import evaluate
+            from ..core.mesh_io import read_mesh
+            acc = evaluate(read_mesh(args.truth), read_mesh(args.mesh))
+            text = json.dumps(acc, indent=1)
+            print(text)
+            if args.json:
+                from ..core.scan_format import write_json_atomic
+                write_json_atomic(args.json, acc)
+            return EXIT_FLAGGED if not acc["passes_report_rule"] else EXIT_OK
+        if args.command == "reconstruct":
+            from ..core.pipeline import reconstruct
+            preset = _preset(args)
+            report = reconstruct(args.dir, preset, out_dir=args.out, truth_path=args.truth)
+            out = Path(args.out or (args.dir if not (args.dir / "scan.json").exists() else args.dir))
+            print(_summary(report, out))
+            return EXIT_FLAGGED if _flagged(report) else EXIT_OK
+        if args.command == "scan":
+            preset = _preset(args)
+            from .capture import scan_file
+            report = scan_file(args.mesh, args.out, preset, resume=args.resume,
+                               reconstruct=not args.no_reconstruct)
+            if args.no_reconstruct:
+                print(f"Frames and scan.json in {report['scan_dir']}")
+                return EXIT_OK
+            print(_summary(report, args.out))
+            return EXIT_FLAGGED if _flagged(report) else EXIT_OK
+    except InputError as exc:
+        print(f"turntable-scanner: error: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    except KeyboardInterrupt:
+        print("turntable-scanner: interrupted; frames rendered so far are kept: rerun with --resume",
+              file=sys.stderr)
+        return 130
+    except Exception as exc:  # an internal error: one line, traceback on request
+        print(f"turntable-scanner: internal error: {type(exc).__name__}: {exc}"
+              + ("" if args.debug else " (rerun with --debug for the traceback)"), file=sys.stderr)
+        if args.debug:
+            traceback.print_exc()
+        return EXIT_INTERNAL
+    parser.error(f"unknown command {args.command}")
+    return EXIT_INPUT
+
+
+def blender_command(argv) -> int:
+    """Handler for `blender --command turntable_scanner ...` (bpy.utils.register_cli_command)."""
+    return run(list(argv))
+
+
+def main() -> None:
+    sys.exit(run(sys.argv[1:]))

@@ -1,0 +1,32 @@
+"""The Scanner tab in the 3D view sidebar."""
+
+from __future__ import annotations
+
+import bpy
+
+
+class VIEW3D_PT_turntable_scanner(bpy.types.Panel):
+    bl_label = "Turntable Scanner"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "Scanner"
+
+    def draw(self, context):
+        s = context.scene.turntable_scanner
+        col = self.layout.column()
+        col.prop(s, "preset")
+        col.prop(s, "frames")
+        col.prop(s, "resolution_percent")
+        col.prop(s, "engine")
+        col.prop(s, "output_dir")
+        col.operator("scanner.create_rig", icon="CAMERA_DATA")
+        col.operator("scanner.scan", icon="RENDER_ANIMATION")
+        if s.forward_pct >= 0:
+            box = col.box()
+            box.label(text=f"Forward {s.forward_pct:.2f} %")
+            box.label(text=f"Backward {s.backward_pct:.2f} %")
+            box.label(text=f"Total {s.total_pct:.2f} %")
+            box.label(text=s.last_report)
+
+
+CLASSES = (VIEW3D_PT_turntable_scanner,)

@@ -1,0 +1,49 @@
+"""Scanner settings: one PropertyGroup on the Scene (`scene.turntable_scanner`)."""
+
+from __future__ import annotations
+
+import bpy
+from bpy.props import EnumProperty, FloatProperty, IntProperty, StringProperty
+
+
+def _preset_items(self, context):
+    from ..core.presets import available
+    return [(n, n, f"Preset presets/{n}.json") for n in available()]
+
+
+class ScannerSettings(bpy.types.PropertyGroup):
+    preset: EnumProperty(name="Preset", items=_preset_items, description="Rig and pipeline preset")
+    frames: IntProperty(name="Frames", default=0, min=0, max=100000,
+                        description="Frames per turn (0: the preset's)")
+    resolution_percent: IntProperty(name="Resolution %", default=0, min=0, max=100, subtype="PERCENTAGE",
+                                    description="Resolution percentage (0: the preset's)")
+    engine: EnumProperty(name="Engine", items=[("PRESET", "Preset", "The preset's engine"),
+                                               ("eevee", "Eevee", "Render with Eevee"),
+                                               ("cycles", "Cycles", "Render with Cycles on the CPU")],
+                         default="PRESET")
+    output_dir: StringProperty(name="Output", subtype="DIR_PATH", default="//scan_result",
+                               description="Result directory: scan_00/ frames, cloud, mesh, report")
+    last_report: StringProperty(name="Report", subtype="FILE_PATH", default="")
+    forward_pct: FloatProperty(name="Forward %", default=-1.0)
+    backward_pct: FloatProperty(name="Backward %", default=-1.0)
+    total_pct: FloatProperty(name="Total %", default=-1.0)
+
+    def preset_dict(self) -> dict:
+        from ..core.presets import load_preset, with_overrides
+        return with_overrides(load_preset(self.preset), **{
+            "capture.frames": self.frames or None,
+            "capture.resolution_percent": self.resolution_percent or None,
+            "capture.engine": None if self.engine == "PRESET" else self.engine,
+        })
+
+
+CLASSES = (ScannerSettings,)
+
+
+def attach():
+    bpy.types.Scene.turntable_scanner = bpy.props.PointerProperty(type=ScannerSettings)
+
+
+def detach():
+    if hasattr(bpy.types.Scene, "turntable_scanner"):
+        del bpy.types.Scene.turntable_scanner

@@ -1,0 +1,35 @@
+"""Register and unregister everything the extension adds to Blender."""
+
+from __future__ import annotations
+
+import bpy
+
+_cli_handle = None
+
+
+def _classes():
+    from . import panels, properties
+    from ..operators import scan as scan_ops
+    return (*properties.CLASSES, *scan_ops.CLASSES, *panels.CLASSES)
+
+
+def register():
+    global _cli_handle
+    from . import properties
+    from .cli import blender_command
+    for cls in _classes():
+        bpy.utils.register_class(cls)
+    properties.attach()
+    if _cli_handle is None and hasattr(bpy.utils, "register_cli_command"):
+        _cli_handle = bpy.utils.register_cli_command("turntable_scanner", blender_command)
+
+
+def unregister():
+    global _cli_handle
+    from . import properties
+    if _cli_handle is not None:
+        bpy.utils.unregister_cli_command(_cli_handle)
+        _cli_handle = None
+    properties.detach()
+    for cls in reversed(_classes()):
+        bpy.utils.unregister_class(cls)

@@ -1,0 +1,242 @@
+"""The virtual scanner in Blender: the object on a turntable, a line laser and a camera.
+
+Geometry comes from core.rig_geometry; this module only turns it into Blender objects in their own
+collection ("Turntable Scanner Rig").
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import bpy
+import numpy as np
+from mathutils import Matrix
+
+from ..core.mesh_io import read_mesh
+from ..core.rig_geometry import RigGeometry, build_rig, cv_to_blender_camera
+
+COLLECTION = "Turntable Scanner Rig"
+TURNTABLE = "Scanner Turntable"
+CAMERA = "Scanner Camera"
+LASER = "Scanner Laser"
+
+
+def eevee_engine_id() -> str:
+    """Eevee's id differs across versions (BLENDER_EEVEE_NEXT in 4.2-4.4, BLENDER_EEVEE in 5.0)."""
+    ids = [e.identifier for e in bpy.types.RenderSettings.bl_rna.properties["engine"].enum_items]
+    for candidate in ("BLENDER_EEVEE_NEXT", "BLENDER_EEVEE"):
+        if candidate in ids:
+            return candidate
+    raise RuntimeError(f"no Eevee render engine in this Blender (engines: {ids})")
+
+
+def mesh_object_from_file(spec: str, name: str | None = None) -> bpy.types.Object:
+    """A new mesh object from a PLY/OBJ/STL/glTF file, or Blender's Suzanne for 'suzanne'."""
+    if spec.lower() == "suzanne":
+        import bmesh
+        me = bpy.data.meshes.new("Suzanne")
+        bm = bmesh.new()
+        bmesh.ops.create_monkey(bm)
+        bmesh.ops.triangulate(bm, faces=bm.faces)
+        bm.to_mesh(me)
+        bm.free()
+        name = name or "Suzanne"
+    else:
+        tri = read_mesh(spec)
+        me = bpy.data.meshes.new(Path(spec).stem)
+        me.vertices.add(len(tri.vertices))
+        me.vertices.foreach_set("co", tri.vertices.astype(np.float32).ravel())
+        me.loops.add(tri.faces.size)
+        me.loops.foreach_set("vertex_index", tri.faces.astype(np.int32).ravel())
+        me.polygons.add(len(tri.faces))
+        me.polygons.foreach_set("loop_start", np.arange(0, tri.faces.size, 3, dtype=np.int32))
+        me.update(calc_edges=True)
+        me.validate()
+        name = name or Path(spec).stem
+    ob = bpy.data.objects.new(name, me)
+    bpy.context.scene.collection.objects.link(ob)
+    return ob
+
+
+def world_vertices(ob: bpy.types.Object) -> np.ndarray:
+    me = ob.data
+    co = np.empty(len(me.vertices) * 3, np.float64)
+    me.vertices.foreach_get("co", co)
+    co = co.reshape(-1, 3)
+    m = np.array(ob.matrix_world)
+    return co @ m[:3, :3].T + m[:3, 3]
+
+
+def mesh_arrays(ob: bpy.types.Object) -> tuple[np.ndarray, np.ndarray]:
+    """World-space vertices and triangles of a mesh object (triangulating its polygons)."""
+    me = ob.data
+    me.calc_loop_triangles()
+    tris = np.empty(len(me.loop_triangles) * 3, np.int32)
+    me.loop_triangles.foreach_get("vertices", tris)
+    return world_vertices(ob), tris.reshape(-1, 3).astype(np.int64)
+
+
+def place_on_turntable(ob: bpy.types.Object) -> tuple[float, float]:
+    """Rest the object on the turntable (lowest point at z = 0) centred on the axis.
+
+    Returns the radius and height of its bounding cylinder about the axis.
+    """
+    v = world_vertices(ob)
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    shift = np.array([-(lo[0] + hi[0]) / 2, -(lo[1] + hi[1]) / 2, -lo[2]])
+    ob.matrix_world = Matrix.Translation(shift.tolist()) @ ob.matrix_world
+    v = v + shift
+    radius = float(np.linalg.norm(v[:, :2], axis=1).max())
+    return radius, float(hi[2] - lo[2])
+
+
+def _matte(name: str, albedo: float, color=(1.0, 1.0, 1.0)) -> bpy.types.Material:
+    mat = bpy.data.materials.get(name) or bpy.data.materials.new(name)
+    rgba = (albedo * color[0], albedo * color[1], albedo * color[2], 1.0)
+    mat.diffuse_color = rgba
+    nt = mat.node_tree
+    if nt is None:  # Blender 4.2 makes node trees on request
+        mat.use_nodes = True
+        nt = mat.node_tree
+    bsdf = next((n for n in nt.nodes if n.type == "BSDF_PRINCIPLED"), None)
+    if bsdf is not None:
+        bsdf.inputs["Base Color"].default_value = rgba
+        bsdf.inputs["Roughness"].default_value = 1.0
+        for key in ("Specular IOR Level", "Specular"):
+            if key in bsdf.inputs:
+                bsdf.inputs[key].default_value = 0.0
+    return mat
+
+
+def _collection(scene) -> bpy.types.Collection:
+    coll = bpy.data.collections.get(COLLECTION)
+    if coll is None:
+        coll = bpy.data.collections.new(COLLECTION)
+    if coll.name not in scene.collection.children:
+        scene.collection.children.link(coll)
+    return coll
+
+
+def _link(coll, ob):
+    for c in list(ob.users_collection):
+        c.objects.unlink(ob)
+    coll.objects.link(ob)
+
+
+def create_rig(scene, ob: bpy.types.Object, preset: dict) -> RigGeometry:
+    """Build turntable, laser and camera around `ob` (placed on the turntable first)."""
+    cap, rig = preset["capture"], preset["rig"]
+    radius, height = place_on_turntable(ob)
+    pct = cap.get("resolution_percent", 100) / 100.0
+    w = max(16, int(cap.get("resolution_x", 1920) * pct))
+    h = max(16, int(cap.get("resolution_y", 1080) * pct))
+    geo = build_rig(radius, height, w, h, rig)
+    coll = _collection(scene)
+
+    # Turntable: an empty that turns (the object is its child) and a dark disc for the eye.
+    tt = bpy.data.objects.get(TURNTABLE) or bpy.data.objects.new(TURNTABLE, None)
+    _link(coll, tt)
+    tt.matrix_world = Matrix.Identity(4)
+    tt.rotation_mode = "XYZ"
+    disc_name = TURNTABLE + " Disc"
+    disc = bpy.data.objects.get(disc_name)
+    if disc is None:
+        import bmesh
+        me = bpy.data.meshes.new(disc_name)
+        bm = bmesh.new()
+        bmesh.ops.create_cone(bm, cap_ends=True, segments=64, radius1=1.0, radius2=1.0, depth=1.0)
+        bm.to_mesh(me)
+        bm.free()
+        disc = bpy.data.objects.new(disc_name, me)
+        disc.data.materials.append(_matte("Scanner Turntable", 0.05))
+    _link(coll, disc)
+    thick = 0.02 * height
+    disc.scale = (geo.turntable_disc_radius, geo.turntable_disc_radius, thick)
+    disc.location = (0.0, 0.0, -thick / 2 - 1e-4 * height)
+    disc.parent = tt
+    ob.parent = tt
+    ob.matrix_parent_inverse = Matrix.Identity(4)
+    if not ob.data.materials:
+        ob.data.materials.append(_matte("Scanner Object", float(rig.get("albedo", 0.8))))
+
+    cam_data = bpy.data.cameras.get(CAMERA) or bpy.data.cameras.new(CAMERA)
+    cam_data.lens = geo.focal_mm
+    cam_data.sensor_fit = "HORIZONTAL"
+    cam_data.sensor_width = geo.sensor_mm
+    cam_data.clip_start = 0.01 * height
+    cam_data.clip_end = 100.0 * (radius + height)
+    cam = bpy.data.objects.get(CAMERA) or bpy.data.objects.new(CAMERA, cam_data)
+    _link(coll, cam)
+    cam.matrix_world = Matrix(cv_to_blender_camera(geo.camera.cam_to_table).tolist())
+    scene.camera = cam
+
+    light = bpy.data.lights.get(LASER) or bpy.data.lights.new(LASER, "SPOT")
+    light.color = geo.laser.color
+    light.energy = geo.laser_power_w
+    light.spot_size = geo.spot_size_rad
+    light.spot_blend = 0.0
+    light.shadow_soft_size = 0.0
+    light.use_shadow = True
+    laser = bpy.data.objects.get(LASER) or bpy.data.objects.new(LASER, light)
+    _link(coll, laser)
+    laser.matrix_world = Matrix(geo.laser_matrix.tolist())
+    laser.scale = (geo.laser_scale_x, 1.0, 1.0)
+
+    world = scene.world or bpy.data.worlds.new("Scanner World")
+    scene.world = world
+    a = float(rig.get("ambient", 0.02))
+    world.color = (a, a, a)
+    if hasattr(world, "use_nodes") and world.node_tree is not None:
+        bg = next((n for n in world.node_tree.nodes if n.type == "BACKGROUND"), None)
+        if bg is not None:
+            bg.inputs["Color"].default_value = (a, a, a, 1.0)
+            bg.inputs["Strength"].default_value = 1.0
+    if hasattr(world, "probe_resolution"):
+        world.probe_resolution = "128"  # faster Eevee world lighting; the laser is direct light
+    configure_render(scene, preset, w, h)
+    return geo
+
+
+def configure_render(scene, preset: dict, w: int, h: int) -> None:
+    cap = preset["capture"]
+    r = scene.render
+    engine = cap.get("engine", "eevee")
+    r.engine = eevee_engine_id() if engine == "eevee" else "CYCLES"
+    r.resolution_x, r.resolution_y, r.resolution_percentage = w, h, 100
+    r.pixel_aspect_x = r.pixel_aspect_y = 1.0
+    r.film_transparent = False
+    r.use_compositing = False
+    r.use_sequencer = False
+    r.use_file_extension = False
+    r.use_persistent_data = True
+    # Linear output: the laser is measured in scene-linear light, not through AgX or Filmic.
+    scene.view_settings.view_transform = "Raw"
+    scene.view_settings.look = "None"
+    scene.view_settings.exposure = 0.0
+    scene.view_settings.gamma = 1.0
+    img = r.image_settings
+    img.file_format = "TIFF"
+    img.color_mode = "RGB"
+    img.color_depth = "16"
+    img.tiff_codec = "DEFLATE"
+    samples = int(cap.get("samples", 4))
+    if engine == "eevee":
+        ee = scene.eevee
+        ee.taa_render_samples = samples
+        for attr, value in (("use_raytracing", False), ("use_gtao", False), ("use_bloom", False),
+                            ("use_ssr", False), ("use_shadows", True), ("use_volumetric_shadows", False)):
+            if hasattr(ee, attr):
+                setattr(ee, attr, value)
+    else:
+        cy = scene.cycles
+        cy.samples = samples
+        cy.use_denoising = False
+        cy.max_bounces = 0  # direct light only: the stripe, not its inter-reflections
+        cy.device = "CPU"
+        cy.use_adaptive_sampling = False
+
+
+def set_turntable_angle(angle_deg: float) -> None:
+    tt = bpy.data.objects[TURNTABLE]
+    tt.rotation_euler = (0.0, 0.0, math.radians(angle_deg))

@@ -1,0 +1,60 @@
+"""Point cloud clean-up and normals."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+
+def density_outliers(points: np.ndarray, k: int = 8, std_ratio: float = 3.0) -> np.ndarray:
+    """The 2020 report's k-nearest-neighbour local density filter (its equations 1-2).
+
+    d_i is the mean distance from point i to its k nearest neighbours; points with
+    d_i > mean(d) + std_ratio * std(d) are outliers. Returns the mask of points to keep.
+    """
+    if len(points) <= k:
+        return np.ones(len(points), bool)
+    dist, _ = cKDTree(points).query(points, k=k + 1)
+    d = dist[:, 1:].mean(axis=1)
+    return d <= d.mean() + std_ratio * d.std()
+
+
+def small_clusters(points: np.ndarray, radius: float, min_fraction: float = 0.01) -> np.ndarray:
+    """Keep points in connected components (links shorter than radius) holding at least
+    min_fraction of all points: drops isolated clumps of outliers.
+    """
+    from scipy.sparse.csgraph import connected_components
+    if len(points) == 0:
+        return np.ones(0, bool)
+    pairs = cKDTree(points).query_pairs(radius, output_type="ndarray")
+    from scipy.sparse import coo_matrix
+    n = len(points)
+    graph = coo_matrix((np.ones(len(pairs), bool), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    _, labels = connected_components(graph, directed=False)
+    counts = np.bincount(labels)
+    return counts[labels] >= max(1, int(min_fraction * n))
+
+
+def oriented_normals(points: np.ndarray, viewpoints: np.ndarray, k: int = 16) -> np.ndarray:
+    """PCA normals from k neighbours, each flipped to face the camera position that saw the point.
+
+    Orienting towards each point's own viewpoint (not one global camera) is what lets screened
+    Poisson succeed where the 2020 report's unoriented normals failed.
+    """
+    import open3d as o3d
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    pc.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(knn=k))
+    n = np.asarray(pc.normals)
+    flip = np.einsum("ij,ij->i", n, viewpoints - points) < 0
+    n[flip] *= -1
+    return n
+
+
+def mean_spacing(points: np.ndarray, sample: int = 20000, seed: int = 0) -> float:
+    """Median nearest-neighbour distance (on a fixed sample, for speed)."""
+    if len(points) < 2:
+        return 0.0
+    rng = np.random.default_rng(seed)
+    idx = rng.choice(len(points), size=min(sample, len(points)), replace=False)
+    dist, _ = cKDTree(points).query(points[idx], k=2)
+    return float(np.median(dist[:, 1]))

@@ -1,0 +1,141 @@
+"""Laser stripe detection: from one frame to sub-pixel stripe centres per image row.
+
+Two detectors, chosen by name in a preset (`reconstruct.detector`):
+- `subpixel` (default): every run of pixels above threshold in a row is a candidate stripe; its
+  centre is the centre of gravity of (intensity - threshold) over the run. On a saturated stripe the
+  run is a flat plateau and the weighted centre stays on its middle, where 3-point peak fits err by
+  1-2 px. Runs of the wrong width, or with no neighbour in the adjacent rows, are rejected.
+- `report2020`: the 2020 report exactly: 8-bit intensity max(R - 0.5 G - 0.5 B, 0), horizontal
+  Gaussian window of length 5, the row's maximum if above the threshold (140) and a local maximum,
+  at the pixel centre (no sub-pixel).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.ndimage import gaussian_filter1d, maximum_filter1d
+
+DETECTORS = ("subpixel", "report2020")
+
+
+@dataclass(frozen=True)
+class StripePoints:
+    """Detected stripe centres of one frame: image row index, continuous u (px), confidence 0..1."""
+
+    rows: np.ndarray
+    u: np.ndarray
+    confidence: np.ndarray
+
+    def __len__(self):
+        return int(self.rows.size)
+
+    @staticmethod
+    def empty():
+        return StripePoints(np.zeros(0, np.int32), np.zeros(0), np.zeros(0))
+
+
+def stripe_intensity(rgb: np.ndarray, background: np.ndarray | None = None) -> np.ndarray:
+    """Red laser intensity max(R - 0.5 G - 0.5 B, 0); minus a laser-off frame when there is one."""
+    if background is not None:
+        rgb = np.clip(rgb - background, 0.0, None)
+    return np.maximum(rgb[..., 0] - 0.5 * (rgb[..., 1] + rgb[..., 2]), 0.0)
+
+
+def detect_subpixel(intensity: np.ndarray, threshold: float = 0.08, min_width: int = 1,
+                    max_width: int = 30, row_step: int = 1, max_jump: float = 3.0,
+                    min_support: int = 1) -> StripePoints:
+    """Plateau-centred centre of gravity of every above-threshold run in each row.
+
+    threshold is on the linear intensity scale (0..1). A run is kept when its width is within
+    [min_width, max_width] and at least `min_support` of the rows `row_step` above and below hold a
+    run within `max_jump` px (continuity).
+    """
+    img = intensity[::row_step] if row_step > 1 else intensity
+    h, w = img.shape
+    weight = np.where(img > threshold, img - threshold, 0.0).astype(np.float64)
+    mask = weight > 0
+    if not mask.any():
+        return StripePoints.empty()
+    padded = np.zeros((h, w + 2), np.int8)
+    padded[:, 1:-1] = mask
+    edge = np.diff(padded, axis=1)
+    start_r, start_c = np.nonzero(edge == 1)
+    end_r, end_c = np.nonzero(edge == -1)  # exclusive end column; pairs with starts in row-major order
+    cols = np.arange(w, dtype=np.float64)
+    c0 = np.zeros((h, w + 1))
+    c1 = np.zeros((h, w + 1))
+    np.cumsum(weight, axis=1, out=c0[:, 1:])
+    np.cumsum(weight * cols, axis=1, out=c1[:, 1:])
+    s0 = c0[start_r, end_c] - c0[start_r, start_c]
+    s1 = c1[start_r, end_c] - c1[start_r, start_c]
+    centre = s1 / s0 + 0.5  # pixel index -> continuous u of the pixel centre
+    width = end_c - start_c
+    peak = _run_peaks(img, start_r, start_c, end_c)
+    keep = (width >= min_width) & (width <= max_width)
+    rows, u, peak = start_r[keep], centre[keep], peak[keep]
+    if rows.size and min_support > 0 and h > 1:
+        rows_keep = _continuity(rows, u, h, w, max_jump, min_support)
+        rows, u, peak = rows[rows_keep], u[rows_keep], peak[rows_keep]
+    confidence = np.clip((peak - threshold) / max(threshold, 1e-6), 0.0, 1.0)
+    return StripePoints((rows * row_step).astype(np.int32), u, confidence)
+
+
+def _run_peaks(img, r, s, e):
+    """Maximum of img over each run [s, e) of row r (one reduceat over start/end bounds)."""
+    w = img.shape[1]
+    flat = img.ravel()
+    starts = r * w + s
+    bounds = np.empty(starts.size * 2, dtype=np.int64)
+    bounds[0::2] = starts
+    bounds[1::2] = r * w + e
+    vals = np.maximum.reduceat(np.append(flat, 0.0), np.minimum(bounds, flat.size))
+    return vals[0::2]
+
+
+def _continuity(rows, u, h, w, max_jump, min_support):
+    """Keep runs that have a run in an adjacent row within max_jump px."""
+    occ = np.zeros((h + 2, w), bool)
+    occ[rows + 1, np.clip(u.astype(np.int64), 0, w - 1)] = True
+    occ = maximum_filter1d(occ, size=2 * int(np.ceil(max_jump)) + 1, axis=1)
+    col = np.clip(u.astype(np.int64), 0, w - 1)
+    support = occ[rows, col].astype(int) + occ[rows + 2, col].astype(int)
+    return support >= min_support
+
+
+def detect_report2020(intensity: np.ndarray, threshold: float = 140.0, window: int = 5,
+                      row_step: int = 4, encoding_8bit: bool = True) -> StripePoints:
+    """The 2020 report's detector: one integer-column peak per row, on an 8-bit intensity scale."""
+    img = intensity[::row_step] if row_step > 1 else intensity
+    if encoding_8bit:
+        # their frames were 8-bit display-referred PNGs; reproduce that scale
+        img = np.round(255.0 * _linear_to_srgb(np.clip(img, 0.0, 1.0)))
+    sigma = max((window - 1) / 4.0, 1e-3)  # window length 5 -> sigma 1, truncated at 2 sigma
+    smooth = gaussian_filter1d(img, sigma=sigma, axis=1, truncate=(window - 1) / (2 * sigma), mode="nearest")
+    col = np.argmax(smooth, axis=1)
+    rows = np.arange(smooth.shape[0])
+    val = smooth[rows, col]
+    left = smooth[rows, np.maximum(col - 1, 0)]
+    right = smooth[rows, np.minimum(col + 1, smooth.shape[1] - 1)]
+    keep = (val > threshold) & (val >= left) & (val >= right)
+    return StripePoints((rows[keep] * row_step).astype(np.int32), col[keep] + 0.5,
+                        np.clip(val[keep] / 255.0, 0.0, 1.0))
+
+
+def _linear_to_srgb(x):
+    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
+
+
+def detect(intensity: np.ndarray, settings: dict) -> StripePoints:
+    """Run the detector a preset names, with its parameters."""
+    name = settings.get("detector", "subpixel")
+    step = int(settings.get("pixel_skip", 1))
+    if name == "subpixel":
+        return detect_subpixel(intensity, threshold=float(settings.get("threshold", 0.08)),
+                               min_width=int(settings.get("min_width", 1)),
+                               max_width=int(settings.get("max_width", 30)), row_step=step)
+    if name == "report2020":
+        return detect_report2020(intensity, threshold=float(settings.get("threshold", 140.0)),
+                                 window=int(settings.get("window", 5)), row_step=step)
+    raise ValueError(f"unknown detector {name!r}; expected one of {DETECTORS}")

@@ -1,0 +1,72 @@
+"""Accuracy of a reconstruction against the ground truth (DESIGN.md section 5).
+
+Distances are exact point-to-triangle distances (Open3D's RaycastingScene). The reconstruction is
+measured as produced, in the frame of the first pose: never aligned to the truth first.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .mesh_io import TriMesh
+
+ACCURACY_FRACTION = 0.02  # 2 % of the longest axis L (the 2020 report's accuracy threshold)
+FAIL_FRACTION = 0.05  # the report fails a mesh with any forward distance above 5 % of L
+FSCORE_FRACTIONS = (0.005, 0.01)
+
+
+def point_to_mesh(points: np.ndarray, mesh: TriMesh) -> np.ndarray:
+    """Exact unsigned distance from each point to the nearest triangle of mesh."""
+    import open3d as o3d
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(mesh.vertices.astype(np.float32)),
+                        o3d.core.Tensor(mesh.faces.astype(np.uint32)))
+    q = o3d.core.Tensor(np.asarray(points, dtype=np.float32))
+    return scene.compute_distance(q).numpy().astype(np.float64)
+
+
+def _stats(d: np.ndarray, L: float) -> dict:
+    if d.size == 0:
+        return {"mean": None, "rms": None, "p95": None, "max": None}
+    vals = {"mean": float(d.mean()), "rms": float(np.sqrt((d * d).mean())),
+            "p95": float(np.percentile(d, 95)), "max": float(d.max())}
+    return {**vals, **{f"{k}_pct_L": 100.0 * v / L for k, v in vals.items()}}
+
+
+def evaluate(truth: TriMesh, recon: TriMesh, scannable: np.ndarray | None = None) -> dict:
+    """Forward/backward/total accuracy and the distance statistics both ways.
+
+    forward: reconstructed vertices to the truth surface; backward: truth vertices to the
+    reconstructed surface. `scannable` (bool per truth vertex) adds backward on the scannable
+    surface only.
+    """
+    L = truth.longest_axis
+    tol = ACCURACY_FRACTION * L
+    fwd = point_to_mesh(recon.vertices, truth) if len(recon.faces) else np.zeros(0)
+    bwd = point_to_mesh(truth.vertices, recon) if len(recon.faces) else np.full(len(truth.vertices), np.inf)
+    pct = lambda d, t: float(100.0 * np.mean(d <= t)) if d.size else 0.0  # noqa: E731
+    forward, backward = pct(fwd, tol), pct(bwd, tol)
+    out = {
+        "longest_axis": L,
+        "threshold": tol,
+        "forward_pct": forward,
+        "backward_pct": backward,
+        "total_pct": 0.5 * (forward + backward),
+        "passes_report_rule": bool(forward >= 90.0 and fwd.size and fwd.max() <= FAIL_FRACTION * L),
+        "forward": _stats(fwd, L),
+        "backward": _stats(bwd[np.isfinite(bwd)], L),
+        "chamfer": float(fwd.mean() + bwd.mean()) if fwd.size else None,
+        "n_recon_vertices": int(len(recon.vertices)),
+        "n_recon_faces": int(len(recon.faces)),
+        "n_truth_vertices": int(len(truth.vertices)),
+    }
+    for f in FSCORE_FRACTIONS:
+        p, r = pct(fwd, f * L), pct(bwd, f * L)
+        key = f"{100 * f:g}".replace(".", "_")
+        out[f"precision_{key}pct"] = p
+        out[f"recall_{key}pct"] = r
+        out[f"fscore_{key}pct"] = 2 * p * r / (p + r) if p + r > 0 else 0.0
+    if scannable is not None and scannable.any():
+        out["backward_scannable_pct"] = pct(bwd[scannable], tol)
+        out["scannable_fraction_pct"] = float(100.0 * scannable.mean())
+    return out

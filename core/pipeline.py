@@ -1,0 +1,233 @@
+"""The reconstruction pipeline: scan directory -> cloud -> mesh -> report.
+
+Frames are processed one at a time (`CloudBuilder.add_frame`), keeping only the detected stripe
+points, so memory does not grow with the number of images and the capture side can feed frames
+in-process as they are rendered.
+"""
+
+from __future__ import annotations
+
+import platform
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import cloud as cloudmod
+from .detect import detect, stripe_intensity
+from .errors import InputError
+from .evaluate import evaluate
+from .images import read_frame
+from .mesh_io import TriMesh, read_mesh, write_cloud, write_mesh
+from .meshing import build_mesh
+from .progress import Progress
+from .scan_format import SCAN_JSON, Scan, load_scan, write_json_atomic
+from .timing import StageTimer
+from .triangulate import inside_volume, triangulate
+
+REPORT_FORMAT = "turntable-report"
+REPORT_VERSION = 1
+
+
+@dataclass
+class Cloud:
+    points: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    viewpoints: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    confidence: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    laser_id: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int16))
+    frame: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int32))
+
+    def subset(self, keep: np.ndarray) -> "Cloud":
+        return Cloud(self.points[keep], self.viewpoints[keep], self.confidence[keep],
+                     self.laser_id[keep], self.frame[keep])
+
+    def __len__(self):
+        return len(self.points)
+
+
+class CloudBuilder:
+    """Turns frames into object-frame points, one frame at a time."""
+
+    def __init__(self, scan: Scan, settings: dict, timer: StageTimer | None = None):
+        self.scan, self.settings = scan, settings
+        self.timer = timer or StageTimer()
+        tt = scan.turntable
+        self.floor = float(settings.get("floor_margin_pct", 0.5)) / 100.0 * max(2 * tt.radius, tt.height)
+        self._parts: list[tuple] = []
+        self.frames_done = 0
+        self.points_detected = 0
+        self._background = None
+
+    def background(self):
+        """The laser-off frame (ambient light and object texture), subtracted before detection."""
+        if self._background is None and self.scan.laser_off:
+            f = self.scan.laser_off[0]
+            cam = self.scan.camera
+            self._background = read_frame(self.scan.frame_path(f), cam.width, cam.height, self.scan.encoding)
+        return self._background
+
+    def add_frame(self, frame, rgb: np.ndarray) -> int:
+        with self.timer.stage("detect"):
+            stripes = detect(stripe_intensity(rgb, self.background()), self.settings)
+        self.points_detected += len(stripes)
+        with self.timer.stage("triangulate"):
+            n = 0
+            if len(stripes):
+                laser = self.scan.laser(frame.laser_id)
+                v = stripes.rows + 0.5
+                pts, ok, eye = triangulate(stripes.u, v, frame.angle_deg, self.scan.camera, laser, self.scan.turntable)
+                inside = inside_volume(pts, self.scan.turntable, self.floor)
+                pts = pts[inside]
+                n = len(pts)
+                if n:
+                    self._parts.append((pts, np.repeat(eye[None], n, 0), stripes.confidence[ok][inside],
+                                        np.full(n, laser.id, np.int16), np.full(n, frame.index, np.int32)))
+        self.frames_done += 1
+        return n
+
+    def read_and_add(self, frame) -> int:
+        cam = self.scan.camera
+        with self.timer.stage("decode"):
+            rgb = read_frame(self.scan.frame_path(frame), cam.width, cam.height, self.scan.encoding)
+        return self.add_frame(frame, rgb)
+
+    def cloud(self) -> Cloud:
+        if not self._parts:
+            return Cloud()
+        cols = list(zip(*self._parts))
+        return Cloud(*(np.concatenate(c) for c in cols))
+
+
+def clean_cloud(c: Cloud, settings: dict) -> tuple[Cloud, dict]:
+    """The report's k-NN density outlier removal, then removal of small isolated clusters."""
+    counts = {"in_volume": len(c)}
+    k = int(settings.get("outlier_k", 8))
+    if k > 0 and len(c) > k:
+        c = c.subset(cloudmod.density_outliers(c.points, k=k, std_ratio=float(settings.get("outlier_std", 3.0))))
+    counts["after_density_filter"] = len(c)
+    frac = float(settings.get("cluster_min_fraction", 0.0))
+    if frac > 0 and len(c):
+        spacing = cloudmod.mean_spacing(c.points)
+        c = c.subset(cloudmod.small_clusters(c.points, radius=6 * spacing, min_fraction=frac))
+    counts["after_cluster_filter"] = len(c)
+    return c, counts
+
+
+def find_scans(source) -> list[Path]:
+    """Scan directories under source: source itself if it holds scan.json, else its scan_NN/."""
+    source = Path(source)
+    if not source.exists():
+        raise InputError("directory not found", source)
+    if (source / SCAN_JSON).exists():
+        return [source]
+    scans = sorted(p for p in source.glob("scan_*") if (p / SCAN_JSON).exists())
+    if not scans:
+        raise InputError("no scan here: expected scan.json, or scan_NN/ folders each holding one", source)
+    return scans
+
+
+def reconstruct(source, preset: dict, out_dir=None, truth_path=None, progress_stream=None,
+                timer: StageTimer | None = None, builder: CloudBuilder | None = None) -> dict:
+    """Reconstruct the scan(s) in `source`, write cloud, mesh and report into out_dir; return the report.
+
+    `builder` lets the capture side pass a CloudBuilder it already fed in-process while rendering;
+    otherwise the frames are read from disk.
+    """
+    settings = preset["reconstruct"]
+    timer = timer or StageTimer()
+    scan_dirs = find_scans(source)
+    if len(scan_dirs) > 1:
+        raise InputError(f"{len(scan_dirs)} poses found ({', '.join(p.name for p in scan_dirs)}); merging "
+                         "several poses needs registration, which this version does not have yet: "
+                         "reconstruct one scan_NN folder at a time", source)
+    scan_dir = scan_dirs[0]
+    scan = load_scan(scan_dir)
+    out_dir = Path(out_dir) if out_dir else (scan_dir.parent if scan_dir != Path(source) else scan_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t_start = time.perf_counter()
+
+    if builder is None:
+        builder = CloudBuilder(scan, settings, timer)
+        frames = scan.frames[:: int(settings.get("image_skip", 1))]
+        prog = Progress(len(frames), "reconstruct frame", progress_stream, every=max(1, len(frames) // 10))
+        for frame in frames:
+            builder.read_and_add(frame)
+            prog.step()
+    raw = builder.cloud()
+    if len(raw) == 0:
+        raise InputError(
+            f"no laser stripe found in any of {builder.frames_done} frames (detector "
+            f"'{settings.get('detector')}', threshold {settings.get('threshold')}): check that the laser "
+            "hits the object, its power, and the threshold", scan_dir)
+
+    with timer.stage("filter"):
+        cloud, counts = clean_cloud(raw, settings)
+    counts = {"detected": builder.points_detected, **counts}
+    with timer.stage("normals"):
+        normals = cloudmod.oriented_normals(cloud.points, cloud.viewpoints, k=int(settings.get("normal_k", 16)))
+    with timer.stage("mesh"):
+        mesh = build_mesh(cloud.points, normals, settings)
+    if len(mesh.faces) == 0:
+        raise InputError(f"the mesher '{settings.get('mesher')}' produced no triangles from {len(cloud)} points", scan_dir)
+    with timer.stage("write"):
+        outputs = {"cloud": write_cloud(cloud.points, out_dir / "cloud.ply", normals).name,
+                   "cloud_pcd": write_cloud(cloud.points, out_dir / "cloud.pcd", normals).name}
+        for suffix in ("ply", "obj", "stl"):
+            outputs[f"mesh_{suffix}"] = write_mesh(mesh, out_dir / f"mesh.{suffix}").name
+    reconstruct_s = time.perf_counter() - t_start
+
+    truth_path = resolve_truth(truth_path, out_dir, scan)
+    accuracy, truth, fwd = None, None, None
+    if truth_path is not None:
+        with timer.stage("evaluate"):
+            truth = read_mesh(truth_path)
+            accuracy = evaluate(truth, mesh)
+    report = {
+        "format": REPORT_FORMAT,
+        "version": REPORT_VERSION,
+        "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "object": scan.source.get("object", scan_dir.name),
+        "preset": {"name": preset.get("name"), "reconstruct": settings},
+        "scans": [{"dir": str(scan_dir.relative_to(out_dir)) if scan_dir.is_relative_to(out_dir) else str(scan_dir),
+                   "frames": len(scan.frames), "frames_used": builder.frames_done,
+                   "image": [scan.camera.width, scan.camera.height], "render": scan.render}],
+        "points": counts,
+        "mesh": {"vertices": int(len(mesh.vertices)), "faces": int(len(mesh.faces))},
+        "truth": str(truth_path) if truth_path else None,
+        "accuracy": accuracy,
+        "timings_s": {**timer.as_dict(), "reconstruct_total": round(reconstruct_s, 4)},
+        "outputs": {**outputs, "report_json": "report.json", "report_html": "report.html"},
+        "machine": machine_info(),
+    }
+    with timer.stage("report"):
+        from .report import write_report
+        write_report(report, out_dir, truth=truth, mesh=mesh)
+    report["timings_s"] = {**timer.as_dict(), "reconstruct_total": round(reconstruct_s, 4)}
+    write_json_atomic(out_dir / "report.json", report)
+    return report
+
+
+def resolve_truth(truth_path, out_dir: Path, scan: Scan):
+    if truth_path:
+        return Path(truth_path)
+    if (out_dir / "truth.ply").exists():
+        return out_dir / "truth.ply"
+    if scan.truth and scan.truth.get("mesh"):
+        p = (scan.root / scan.truth["mesh"]).resolve()
+        if p.exists():
+            return p
+    return None
+
+
+def machine_info() -> dict:
+    import os
+    cpu = platform.processor()
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"cpu": cpu, "cores": os.cpu_count(), "system": platform.platform(), "python": platform.python_version()}

@@ -1,0 +1,123 @@
+"""Rig and pipeline presets: JSON files in `presets/`, validated here.
+
+A preset has three sections: `capture` (what the renderer does), `rig` (scanner geometry, sized
+to the object), `reconstruct` (detector, filters, mesher). Every key is checked against SCHEMA:
+unknown keys (typos) and out-of-range values are errors that name the file and the field.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from .errors import InputError
+
+PRESET_DIR = Path(__file__).resolve().parent.parent / "presets"
+
+# section -> key -> (type, minimum, maximum) or (type, choices)
+SCHEMA = {
+    "capture": {
+        "frames": (int, 1, 100000),
+        "resolution_x": (int, 16, 16384),
+        "resolution_y": (int, 16, 16384),
+        "resolution_percent": (int, 1, 100),
+        "engine": (str, ("eevee", "cycles")),
+        "samples": (int, 1, 4096),
+        "laser_off": (bool,),
+    },
+    "rig": {
+        "focal_mm": (float, 1.0, 1000.0),
+        "sensor_mm": (float, 1.0, 100.0),
+        "laser_angle_deg": (float, 5.0, 80.0),
+        "camera_elevation_deg": (float, -30.0, 80.0),
+        "margin": (float, 1.0, 5.0),
+        "stripe_width_px": (float, 0.5, 50.0),
+        "laser_irradiance": (float, 0.01, 1000.0),
+        "ambient": (float, 0.0, 10.0),
+        "albedo": (float, 0.01, 1.0),
+        "turntable_margin": (float, 1.0, 5.0),
+    },
+    "reconstruct": {
+        "detector": (str, ("subpixel", "report2020")),
+        "threshold": (float, 0.0, 255.0),
+        "window": (int, 1, 99),
+        "min_width": (int, 1, 1000),
+        "max_width": (int, 1, 1000),
+        "pixel_skip": (int, 1, 64),
+        "image_skip": (int, 1, 64),
+        "floor_margin_pct": (float, 0.0, 20.0),
+        "outlier_k": (int, 0, 200),
+        "outlier_std": (float, 0.1, 100.0),
+        "cluster_min_fraction": (float, 0.0, 0.5),
+        "normal_k": (int, 3, 200),
+        "mesher": (str, ("poisson", "delaunay")),
+        "poisson_depth": (int, 4, 12),
+        "poisson_trim": (float, 0.5, 50.0),
+        "delaunay_alpha": (float, 0.0, 1e9),
+    },
+}
+
+
+def available() -> list[str]:
+    return sorted(p.stem for p in PRESET_DIR.glob("*.json"))
+
+
+def load_preset(name_or_path) -> dict:
+    """A preset by name (a file in presets/) or by path, validated; returns its three sections."""
+    p = Path(str(name_or_path))
+    path = p if p.suffix == ".json" else PRESET_DIR / f"{name_or_path}.json"
+    if not path.exists():
+        raise InputError(f"no such preset; expected one of {available()} or a path to a .json file", path)
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise InputError(f"not valid JSON (line {exc.lineno}: {exc.msg})", path) from None
+    return validate_preset(data, path)
+
+
+def validate_preset(data: dict, path="<preset>") -> dict:
+    if not isinstance(data, dict):
+        raise InputError("expected a JSON object", path)
+    out = {"name": data.get("name", Path(str(path)).stem), "description": data.get("description", "")}
+    extra = set(data) - set(SCHEMA) - {"name", "description"}
+    if extra:
+        raise InputError(f"unknown section(s) {sorted(extra)}; expected {sorted(SCHEMA)}", path)
+    for section, keys in SCHEMA.items():
+        given = data.get(section, {})
+        if not isinstance(given, dict):
+            raise InputError("expected an object", path, section)
+        unknown = set(given) - set(keys)
+        if unknown:
+            raise InputError(f"unknown key(s) {sorted(unknown)}; expected some of {sorted(keys)}", path, section)
+        out[section] = {k: _check(v, keys[k], path, f"{section}.{k}") for k, v in given.items()}
+    return out
+
+
+def _check(value, rule, path, name):
+    kind = rule[0]
+    if kind is bool:
+        if not isinstance(value, bool):
+            raise InputError(f"expected true or false, found {value!r}", path, name)
+        return value
+    if kind is str:
+        if value not in rule[1]:
+            raise InputError(f"expected one of {list(rule[1])}, found {value!r}", path, name)
+        return value
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or (kind is int and not float(value).is_integer()):
+        raise InputError(f"expected {'an integer' if kind is int else 'a number'}, found {value!r}", path, name)
+    lo, hi = rule[1], rule[2]
+    if not lo <= value <= hi:
+        raise InputError(f"expected {lo} to {hi}, found {value!r}", path, name)
+    return kind(value)
+
+
+def with_overrides(preset: dict, **overrides) -> dict:
+    """Copy of preset with `section.key` values replaced (None values are ignored), re-validated."""
+    data = {s: dict(preset.get(s, {})) for s in SCHEMA}
+    for dotted, value in overrides.items():
+        if value is None:
+            continue
+        section, key = dotted.split(".", 1)
+        data[section][key] = value
+    merged = validate_preset({**data, "name": preset.get("name"), "description": preset.get("description", "")})
+    return merged

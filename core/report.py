@@ -1,0 +1,127 @@
+"""report.html: the numbers of report.json, error histograms and an error picture, self-contained."""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+import os
+from pathlib import Path
+
+import numpy as np
+
+from .evaluate import point_to_mesh
+from .mesh_io import TriMesh
+
+
+def _png(fig) -> str:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100, bbox_inches="tight")
+    import matplotlib.pyplot as plt
+    plt.close(fig)
+    return base64.b64encode(buf.getvalue()).decode()
+
+
+def _figures(report: dict, truth: TriMesh, mesh: TriMesh) -> list[tuple[str, str]]:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    L = report["accuracy"]["longest_axis"]
+    tol = report["accuracy"]["threshold"]
+    fwd = point_to_mesh(mesh.vertices, truth)
+    bwd = point_to_mesh(truth.vertices, mesh)
+    figs = []
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.2))
+    for ax, d, title in ((axes[0], fwd, "forward: reconstruction -> truth"),
+                         (axes[1], bwd, "backward: truth -> reconstruction")):
+        ax.hist(100 * d / L, bins=60, color="#4477aa")
+        ax.axvline(100 * tol / L, color="#cc3311", label="2 % of L")
+        ax.set_xlabel("distance, % of longest axis L")
+        ax.set_ylabel("vertices")
+        ax.set_yscale("log")
+        ax.set_title(title)
+        ax.legend()
+    figs.append(("Error histograms", _png(fig)))
+
+    # Heat maps: reconstruction coloured by its error, truth coloured by distance to the result.
+    fig, axes = plt.subplots(1, 2, figsize=(10, 5))
+    vmax = max(float(np.percentile(fwd, 99)), 1e-12)
+    for ax, verts, faces, d, title in ((axes[0], mesh.vertices, mesh.faces, fwd, "reconstruction, error"),
+                                       (axes[1], truth.vertices, truth.faces, bwd, "ground truth, missed areas")):
+        tri = _front_view(ax, verts, faces, d, vmax)
+        ax.set_title(title)
+    cbar = fig.colorbar(tri, ax=axes, shrink=0.8)
+    cbar.set_label(f"distance ({report.get('units', 'm')}); 2 % of L = {tol:.4g}")
+    figs.append(("Heat maps (front view, camera side)", _png(fig)))
+    return figs
+
+
+def _front_view(ax, verts, faces, d, vmax):
+    """Faces drawn back to front as seen from -Y (painter's algorithm), coloured by vertex error."""
+    from matplotlib.collections import PolyCollection
+    import matplotlib.pyplot as plt
+    tri = verts[faces]
+    order = np.argsort(-tri[:, :, 1].mean(axis=1))  # far (large y) first
+    polys = tri[order][:, :, [0, 2]]
+    vals = d[faces[order]].mean(axis=1)
+    coll = PolyCollection(polys, array=vals, cmap=plt.get_cmap("turbo"), edgecolors="none")
+    coll.set_clim(0, vmax)
+    ax.add_collection(coll)
+    ax.set_xlim(verts[:, 0].min(), verts[:, 0].max())
+    ax.set_ylim(verts[:, 2].min(), verts[:, 2].max())
+    ax.set_aspect("equal")
+    ax.axis("off")
+    return coll
+
+
+def _table(rows) -> str:
+    body = "".join(f"<tr><th>{html.escape(str(k))}</th><td>{html.escape(str(v))}</td></tr>" for k, v in rows)
+    return f"<table>{body}</table>"
+
+
+def _fmt(v):
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return v
+
+
+def render_html(report: dict, figures: list[tuple[str, str]]) -> str:
+    acc = report.get("accuracy")
+    parts = [f"<h1>Turntable Scanner report: {html.escape(str(report.get('object')))}</h1>",
+             f"<p>Created {html.escape(report.get('created', ''))}, preset "
+             f"<b>{html.escape(str(report['preset']['name']))}</b>.</p>"]
+    if acc:
+        verdict = "passes" if acc["passes_report_rule"] else "fails"
+        parts.append("<h2>Accuracy</h2>")
+        parts.append(f"<p>Longest axis L = {acc['longest_axis']:.4g}; threshold 2 % of L = {acc['threshold']:.4g}. "
+                     f"The mesh {verdict} the 2020 report's rule (forward &ge; 90 % and no forward distance above 5 % of L).</p>")
+        rows = [("forward accuracy %", _fmt(acc["forward_pct"])), ("backward accuracy %", _fmt(acc["backward_pct"])),
+                ("total accuracy %", _fmt(acc["total_pct"]))]
+        for way in ("forward", "backward"):
+            for k in ("mean", "rms", "p95", "max"):
+                rows.append((f"{way} {k} (% of L)", _fmt(acc[way].get(f"{k}_pct_L"))))
+        rows += [(k, _fmt(v)) for k, v in acc.items() if k.startswith(("precision", "recall", "fscore", "chamfer"))]
+        parts.append(_table(rows))
+    else:
+        parts.append("<p>No ground truth given: accuracy not measured.</p>")
+    for title, png in figures:
+        parts.append(f"<h2>{html.escape(title)}</h2><img alt='{html.escape(title)}' src='data:image/png;base64,{png}'>")
+    parts.append("<h2>Points</h2>" + _table(report["points"].items()))
+    parts.append("<h2>Stage timings (s)</h2>" + _table(report["timings_s"].items()))
+    parts.append("<h2>Scans</h2>" + _table((s["dir"], f"{s['frames']} frames, {s['image'][0]}x{s['image'][1]}, "
+                                            f"render {s['render']}") for s in report["scans"]))
+    parts.append("<h2>Reconstruction settings</h2>" + _table(report["preset"]["reconstruct"].items()))
+    parts.append("<h2>Machine</h2>" + _table(report["machine"].items()))
+    style = ("body{font-family:sans-serif;max-width:1100px;margin:2em auto}table{border-collapse:collapse}"
+             "th,td{border:1px solid #ccc;padding:2px 8px;text-align:left}img{max-width:100%}")
+    return f"<!doctype html><html><head><meta charset='utf-8'><title>Scan report</title><style>{style}</style></head><body>{''.join(parts)}</body></html>\n"
+
+
+def write_report(report: dict, out_dir, truth: TriMesh | None = None, mesh: TriMesh | None = None) -> Path:
+    figures = _figures(report, truth, mesh) if (report.get("accuracy") and truth is not None) else []
+    path = Path(out_dir) / "report.html"
+    tmp = path.with_name(f".report.tmp{os.getpid()}.html")
+    tmp.write_text(render_html(report, figures))
+    os.replace(tmp, path)
+    return path

@@ -1,0 +1,98 @@
+"""Scanner geometry sized to an object: camera, line laser and turntable, as numbers.
+
+Pure math shared by the Blender rig (which places objects from it) and the scan contract (which
+records it). The object rests on the turntable (z = 0 is the turntable top) centred on the axis;
+its bounding cylinder has radius r and height h.
+
+Layout (turntable frame): the camera looks at the object's centre from azimuth -Y, raised by
+`camera_elevation_deg`; the laser sits at the same distance and height, turned `laser_angle_deg`
+about the axis, and fans a vertical sheet of light that contains the turntable axis (as in
+FabScan and Ciclop), so each frame measures one profile of the object.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .scan_format import Camera, Laser, Turntable
+
+UP = np.array([0.0, 0.0, 1.0])
+
+
+@dataclass(frozen=True)
+class RigGeometry:
+    camera: Camera
+    laser: Laser
+    turntable: Turntable
+    laser_matrix: np.ndarray  # 4x4 light object matrix (Blender: light shines along its local -Z)
+    spot_size_rad: float
+    laser_scale_x: float  # thin scale of the spot along its local X: the sheet's thickness
+    laser_power_w: float
+    focal_mm: float
+    sensor_mm: float
+    turntable_disc_radius: float
+
+
+def look_at_cv(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """4x4 camera-to-table matrix, OpenCV axes (x right, y down, z forward), for a level camera."""
+    z = target - eye
+    z = z / np.linalg.norm(z)
+    x = np.cross(z, UP)
+    x = x / np.linalg.norm(x)
+    y = np.cross(z, x)
+    m = np.eye(4)
+    m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = x, y, z, eye
+    return m
+
+
+def cv_to_blender_camera(m: np.ndarray) -> np.ndarray:
+    """Blender cameras look along local -Z with +Y up: flip the OpenCV y and z axes."""
+    return m @ np.diag([1.0, -1.0, -1.0, 1.0])
+
+
+def build_rig(radius: float, height: float, image_w: int, image_h: int, rig: dict) -> RigGeometry:
+    """Place camera and laser so the object's bounding cylinder fills the frame with a margin.
+
+    `rig` is a preset's rig section; fx = focal / sensor width * image width (square pixels).
+    """
+    if not (radius > 0 and height > 0):
+        raise ValueError(f"object must have a positive size, found radius {radius}, height {height}")
+    focal, sensor = float(rig.get("focal_mm", 50.0)), float(rig.get("sensor_mm", 36.0))
+    fx = focal / sensor * image_w
+    cx, cy = image_w / 2.0, image_h / 2.0
+    half_fov = min(math.atan(cx / fx), math.atan(cy / fx))
+    centre = np.array([0.0, 0.0, height / 2.0])
+    bound = math.hypot(radius, height / 2.0)
+    dist = float(rig.get("margin", 1.1)) * bound / math.sin(half_fov)
+    elev = math.radians(float(rig.get("camera_elevation_deg", 20.0)))
+    eye = centre + dist * np.array([0.0, -math.cos(elev), math.sin(elev)])
+    camera = Camera(image_w, image_h, fx, fx, cx, cy, (0.0,) * 5, look_at_cv(eye, centre))
+
+    a = math.radians(float(rig.get("laser_angle_deg", 30.0)))
+    rz = np.array([[math.cos(a), -math.sin(a), 0], [math.sin(a), math.cos(a), 0], [0, 0, 1]])
+    lpos = centre + rz @ (eye - centre)
+    shine = (centre - lpos) / np.linalg.norm(centre - lpos)
+    lx = np.cross(shine, UP)
+    lx = lx / np.linalg.norm(lx)  # sheet normal (horizontal)
+    lz = -shine
+    ly = np.cross(lz, lx)
+    lm = np.eye(4)
+    lm[:3, 0], lm[:3, 1], lm[:3, 2], lm[:3, 3] = lx, ly, lz, lpos
+
+    # The fan must reach the corners of the object's slice through the sheet plane.
+    horiz = np.cross(UP, lx)
+    corners = [np.array([0, 0, z]) + s * radius * horiz for z in (0.0, height) for s in (-1, 1)]
+    half = max(math.acos(np.clip(np.dot((c - lpos) / np.linalg.norm(c - lpos), shine), -1, 1)) for c in corners)
+    spot = min(2.0 * half * 1.15, math.radians(175.0))
+    # Sheet thickness at the object = stripe_width_px image pixels: 2 d tan(spot/2) sx = w_px d / fx.
+    scale_x = float(rig.get("stripe_width_px", 3.0)) / (2.0 * fx * math.tan(spot / 2.0))
+    # A Blender spot of power P gives a Lambertian surface of albedo rho a radiance of
+    # P rho cos(theta) / (4 pi^2 d^2) (measured); laser_irradiance E sets P = 4 pi d^2 E.
+    power = 4.0 * math.pi * dist ** 2 * float(rig.get("laser_irradiance", 6.0))
+    laser = Laser(0, lpos, lx, (1.0, 0.0, 0.0), 650.0)
+    tmargin = float(rig.get("turntable_margin", 1.3))
+    turntable = Turntable(radius=radius * tmargin, height=height * tmargin)
+    return RigGeometry(camera, laser, turntable, lm, spot, scale_x, power, focal, sensor, radius * tmargin)

@@ -1,0 +1,1 @@
+"""Thin operators: gather settings, call one function of addon/, report."""
