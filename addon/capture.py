@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import os
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import bpy
@@ -21,16 +22,9 @@ from ..core.errors import InputError
 from ..core.images import read_frame
 from ..core.mesh_io import TriMesh, write_mesh
 from ..core.progress import Progress
-from ..core.scan_format import SCAN_JSON, Frame, Scan, save_scan, scan_to_dict
+from ..core.scan_format import FRAME_DIR, SCAN_JSON, Frame, Scan, frame_name, save_scan, scan_to_dict
 from ..core.timing import StageTimer
 from . import rig as rigmod
-
-FRAME_DIR = "frames"
-
-
-def frame_name(i: int) -> str:
-    return f"{FRAME_DIR}/laser_{i:04d}.tif"
-
 
 def _comparable(d: dict) -> dict:
     """The parts of scan.json that must match for --resume to continue the same scan."""
@@ -121,7 +115,8 @@ class ScanJob:
                 rigmod.set_turntable_angle(frame.angle_deg)
                 tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}.tif")
                 self.scene.render.filepath = str(tmp)
-                bpy.ops.render.render(write_still=True, scene=self.scene.name)
+                with _quiet_stdout():
+                    bpy.ops.render.render(write_still=True, scene=self.scene.name)
                 if not tmp.exists():
                     raise RuntimeError(f"Blender rendered frame {frame.index} but wrote no file {tmp}")
                 os.replace(tmp, path)
@@ -151,6 +146,27 @@ class ScanJob:
         return report
 
 
+@contextmanager
+def _quiet_stdout():
+    """Blender prints a status line per render tile to stdout; keep our progress lines readable."""
+    import sys
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError):
+        yield
+        return
+    sys.stdout.flush()
+    saved = os.dup(fd)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, fd)
+    try:
+        yield
+    finally:
+        os.dup2(saved, fd)
+        os.close(saved)
+        os.close(devnull)
+
+
 def reset_scene():
     """An empty scene for headless scans (keeps registered classes)."""
     bpy.ops.wm.read_homefile(use_empty=True)
@@ -161,11 +177,35 @@ def scan_file(mesh_spec: str, out_dir, preset: dict, resume: bool = False, progr
               reconstruct: bool = True) -> dict:
     """Headless scan of a mesh file (or 'suzanne'): new scene, rig, frames, reconstruction, report."""
     out_dir = Path(out_dir).resolve()
+    name = "suzanne" if mesh_spec.lower() == "suzanne" else Path(mesh_spec).stem
+    if preset["capture"].get("engine") == "raycast":
+        return _raycast_scan(mesh_spec, name, out_dir, preset, resume, progress_stream, reconstruct)
     scene = reset_scene()
     ob = rigmod.mesh_object_from_file(mesh_spec)
-    name = "suzanne" if mesh_spec.lower() == "suzanne" else Path(mesh_spec).stem
     job = ScanJob(scene, ob, out_dir, preset, resume=resume, progress_stream=progress_stream, object_name=name)
     job.run()
     if not reconstruct:
         return {"scan_dir": str(job.scan_dir)}
     return job.reconstruct(progress_stream)
+
+
+def _raycast_scan(mesh_spec, name, out_dir, preset, resume, progress_stream, reconstruct):
+    """The analytic renderer (core.simulate) instead of Blender's: same scan contract, no GPU path."""
+    from ..core.simulate import simulate_scan
+    timer = StageTimer()
+    existing = out_dir / "scan_00" / SCAN_JSON
+    if existing.exists() and not resume:
+        raise InputError(f"already holds a scan ({existing}); pass --resume to continue it, or choose "
+                         "an empty --out directory", out_dir)
+    if mesh_spec.lower() == "suzanne":
+        reset_scene()
+        ob = rigmod.mesh_object_from_file("suzanne")
+        mesh = TriMesh(*rigmod.mesh_arrays(ob))
+    else:
+        from ..core.mesh_io import read_mesh
+        mesh = read_mesh(mesh_spec)
+    with timer.stage("render"):
+        scan = simulate_scan(mesh, out_dir, preset, progress_stream=progress_stream, object_name=name, resume=resume)
+    if not reconstruct:
+        return {"scan_dir": str(scan.root)}
+    return pipeline.reconstruct(scan.root, preset, out_dir=out_dir, progress_stream=progress_stream, timer=timer)

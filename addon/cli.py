@@ -31,7 +31,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--preset", default="default", help="preset name in presets/ or a .json path (default: default)")
     s.add_argument("--frames", type=int, help="frames per turn (overrides the preset)")
     s.add_argument("--resolution", type=int, metavar="PCT", help="resolution percentage of the preset's image size")
-    s.add_argument("--engine", choices=("eevee", "cycles"), help="render engine (overrides the preset)")
+    s.add_argument("--engine", choices=("eevee", "cycles", "raycast"),
+                   help="render engine (overrides the preset); raycast is the analytic renderer, no Blender needed")
     s.add_argument("--samples", type=int, help="render samples per pixel (overrides the preset)")
     s.add_argument("--resume", action="store_true", help="continue a scan in --out from the frames on disk")
     s.add_argument("--no-reconstruct", action="store_true", help="only render the frames and scan.json")

@@ -10,10 +10,10 @@ from .mesh_io import TriMesh
 MESHERS = ("poisson", "delaunay")
 
 
-def poisson(points, normals, depth: int = 9, trim: float = 3.0, spacing: float | None = None) -> TriMesh:
+def poisson(points, normals, depth: int = 9, trim: float = 1.5, spacing: float | None = None) -> TriMesh:
     """Open3D screened Poisson on oriented normals, trimmed by distance from the measured points.
 
-    Vertices farther than `trim` x the cloud's point spacing from every measured point are removed
+    Vertices farther than `trim` x the cloud's sampling scale from every measured point are removed
     with their faces (Poisson closes holes with invented surface; trimming by distance keeps only
     what was measured, unlike density-quantile trimming, which also eats measured thin areas).
     """
@@ -48,11 +48,12 @@ def remove_vertices(mesh: TriMesh, drop: np.ndarray) -> TriMesh:
     return TriMesh(mesh.vertices[used], remap[faces])
 
 
-def build_mesh(points, normals, settings: dict) -> TriMesh:
+def build_mesh(points, normals, settings: dict, spacing: float | None = None) -> TriMesh:
+    """The mesher a preset names; `spacing` is the cloud's sampling scale (for trimming)."""
     name = settings.get("mesher", "poisson")
     if name == "poisson":
         return poisson(points, normals, depth=int(settings.get("poisson_depth", 9)),
-                       trim=float(settings.get("poisson_trim", 3.0)))
+                       trim=float(settings.get("poisson_trim", 1.5)), spacing=spacing)
     if name == "delaunay":
         return delaunay(points, alpha=float(settings.get("delaunay_alpha", 0.0)))
     raise ValueError(f"unknown mesher {name!r}; expected one of {MESHERS}")

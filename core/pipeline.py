@@ -99,8 +99,25 @@ class CloudBuilder:
         return Cloud(*(np.concatenate(c) for c in cols))
 
 
-def clean_cloud(c: Cloud, settings: dict) -> tuple[Cloud, dict]:
-    """The report's k-NN density outlier removal, then removal of small isolated clusters."""
+def sampling_scale(c: Cloud, scan: Scan, image_skip: int = 1) -> float:
+    """The cloud's sampling distance: the larger of the spacing along a stripe (nearest neighbour)
+    and the gap between the stripes of consecutive frames (radius from the axis x angular step).
+
+    A turntable cloud is anisotropic: dense along each profile, sparse between frames. Filters and
+    Poisson trimming scaled by the nearest-neighbour distance alone cut the surface into strips.
+    """
+    along = cloudmod.mean_spacing(c.points)
+    if len(scan.frames) < 2 or len(c) == 0:
+        return along
+    step = np.radians(abs(scan.frames[1].angle_deg - scan.frames[0].angle_deg) * image_skip)
+    rel = c.points - scan.turntable.center
+    radial = np.linalg.norm(rel - np.outer(rel @ scan.turntable.axis, scan.turntable.axis), axis=1)
+    return float(max(along, np.median(radial) * step))
+
+
+def clean_cloud(c: Cloud, settings: dict, scale: float) -> tuple[Cloud, dict]:
+    """The report's k-NN density outlier removal, then removal of small isolated clusters
+    (components linked within 2 x the sampling scale)."""
     counts = {"in_volume": len(c)}
     k = int(settings.get("outlier_k", 8))
     if k > 0 and len(c) > k:
@@ -108,8 +125,7 @@ def clean_cloud(c: Cloud, settings: dict) -> tuple[Cloud, dict]:
     counts["after_density_filter"] = len(c)
     frac = float(settings.get("cluster_min_fraction", 0.0))
     if frac > 0 and len(c):
-        spacing = cloudmod.mean_spacing(c.points)
-        c = c.subset(cloudmod.small_clusters(c.points, radius=6 * spacing, min_fraction=frac))
+        c = c.subset(cloudmod.small_clusters(c.points, radius=2.0 * scale, min_fraction=frac))
     counts["after_cluster_filter"] = len(c)
     return c, counts
 
@@ -162,12 +178,13 @@ def reconstruct(source, preset: dict, out_dir=None, truth_path=None, progress_st
             "hits the object, its power, and the threshold", scan_dir)
 
     with timer.stage("filter"):
-        cloud, counts = clean_cloud(raw, settings)
+        scale = sampling_scale(raw, scan, int(settings.get("image_skip", 1)))
+        cloud, counts = clean_cloud(raw, settings, scale)
     counts = {"detected": builder.points_detected, **counts}
     with timer.stage("normals"):
         normals = cloudmod.oriented_normals(cloud.points, cloud.viewpoints, k=int(settings.get("normal_k", 16)))
     with timer.stage("mesh"):
-        mesh = build_mesh(cloud.points, normals, settings)
+        mesh = build_mesh(cloud.points, normals, settings, scale)
     if len(mesh.faces) == 0:
         raise InputError(f"the mesher '{settings.get('mesher')}' produced no triangles from {len(cloud)} points", scan_dir)
     with timer.stage("write"):
@@ -193,6 +210,7 @@ def reconstruct(source, preset: dict, out_dir=None, truth_path=None, progress_st
                    "frames": len(scan.frames), "frames_used": builder.frames_done,
                    "image": [scan.camera.width, scan.camera.height], "render": scan.render}],
         "points": counts,
+        "sampling_scale": scale,
         "mesh": {"vertices": int(len(mesh.vertices)), "faces": int(len(mesh.faces))},
         "truth": str(truth_path) if truth_path else None,
         "accuracy": accuracy,

@@ -21,7 +21,7 @@ SCHEMA = {
         "resolution_x": (int, 16, 16384),
         "resolution_y": (int, 16, 16384),
         "resolution_percent": (int, 1, 100),
-        "engine": (str, ("eevee", "cycles")),
+        "engine": (str, ("eevee", "cycles", "raycast")),
         "samples": (int, 1, 4096),
         "laser_off": (bool,),
     },

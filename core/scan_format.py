@@ -31,6 +31,12 @@ VERSION = 1
 SUPPORTED_VERSIONS = (1,)
 SCAN_JSON = "scan.json"
 ENCODINGS = ("linear", "srgb")
+FRAME_DIR = "frames"
+
+
+def frame_name(i: int) -> str:
+    """File name of laser frame i inside a scan directory."""
+    return f"{FRAME_DIR}/laser_{i:04d}.tif"
 
 
 @dataclass(frozen=True)

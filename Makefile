@@ -1,0 +1,23 @@
+# Turntable Scanner. `make demo` and `make test` are the two commands a new user needs.
+VENV := .venv
+BIN := $(VENV)/bin
+PLATFORMS ?= linux-x64
+
+.PHONY: setup demo test extension clean
+
+setup:
+	@bash tools/setup.sh
+
+demo: setup
+	rm -rf out/demo
+	$(BIN)/turntable-scanner scan suzanne --out out/demo --preset demo
+
+test: setup
+	@$(BIN)/python -m pytest; rc=$$?; \
+	if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests" >&2; exit 1; fi; exit $$rc
+
+extension: setup
+	$(BIN)/python tools/build_extension.py --platforms $(PLATFORMS) --out dist
+
+clean:
+	rm -rf out dist build .pytest_cache

@@ -1,0 +1,70 @@
+"""Simulated scans without Blender: place a mesh on the turntable and render it with the
+analytic ray-cast renderer into a scan directory (frames + scan.json + truth.ply).
+
+The same scan contract as the Blender rig, so tests, benchmarks and `scan --engine raycast` feed
+the reconstruction exactly as Eevee frames do.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from .mesh_io import TriMesh, write_mesh
+from .progress import Progress
+from .raycast_render import RaycastRenderer, RaycastSettings
+from .rig_geometry import build_rig
+from .scan_format import FRAME_DIR, Frame, Scan, frame_name, save_scan
+
+
+def place_on_turntable(mesh: TriMesh) -> tuple[TriMesh, float, float]:
+    """The mesh resting on z = 0, centred on the axis; and its bounding cylinder radius and height."""
+    lo, hi = mesh.vertices.min(axis=0), mesh.vertices.max(axis=0)
+    v = mesh.vertices - np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, lo[2]])
+    return TriMesh(v, mesh.faces), float(np.linalg.norm(v[:, :2], axis=1).max()), float(hi[2] - lo[2])
+
+
+def write_frame(path: Path, rgb: np.ndarray) -> None:
+    """16-bit linear TIFF, written atomically (what the Blender rig writes too)."""
+    import tifffile
+    tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}.tif")
+    tifffile.imwrite(tmp, np.round(np.clip(rgb, 0, 1) * 65535).astype(np.uint16), compression="zlib")
+    os.replace(tmp, path)
+
+
+def image_size(preset: dict) -> tuple[int, int]:
+    cap = preset["capture"]
+    pct = cap.get("resolution_percent", 100) / 100.0
+    return (max(16, int(cap.get("resolution_x", 1920) * pct)), max(16, int(cap.get("resolution_y", 1080) * pct)))
+
+
+def simulate_scan(mesh: TriMesh, out_dir, preset: dict, settings: RaycastSettings = RaycastSettings(),
+                  pose_index: int = 0, progress_stream=None, object_name: str = "object", resume: bool = False) -> Scan:
+    """Render a full turn of `mesh` into out_dir/scan_NN/ and write out_dir/truth.ply."""
+    out_dir = Path(out_dir)
+    placed, radius, height = place_on_turntable(mesh)
+    w, h = image_size(preset)
+    geo = build_rig(radius, height, w, h, preset["rig"])
+    n = int(preset["capture"].get("frames", 400))
+    scan_dir = out_dir / f"scan_{pose_index:02d}"
+    (scan_dir / FRAME_DIR).mkdir(parents=True, exist_ok=True)
+    frames = [Frame(i, frame_name(i), 360.0 * i / n, 0) for i in range(n)]
+    scan = Scan(camera=geo.camera, lasers=[geo.laser], turntable=geo.turntable, frames=frames,
+                encoding="linear", units="m",
+                render={"engine": "raycast", "stripe_sigma_px": settings.stripe_sigma_px, "peak": settings.peak,
+                        "noise": settings.noise, "seed": settings.seed, "preset": preset.get("name")},
+                truth={"mesh": "../truth.ply", "pose": np.eye(4).tolist()},
+                source={"object": object_name}, root=scan_dir)
+    write_mesh(placed, out_dir / "truth.ply")
+    save_scan(scan, scan_dir)
+    renderer = RaycastRenderer(placed, scan, settings)
+    prog = Progress(n, "frame", progress_stream, every=max(1, n // 10))
+    for f in frames:
+        path = scan.frame_path(f)
+        if not (resume and path.exists()):
+            img, _ = renderer.render(f.angle_deg, f.laser_id, frame_index=f.index)
+            write_frame(path, img)
+        prog.step()
+    return scan
