@@ -35,15 +35,31 @@ def small_clusters(points: np.ndarray, radius: float, min_fraction: float = 0.01
     return counts[labels] >= max(1, int(min_fraction * n))
 
 
-def oriented_normals(points: np.ndarray, viewpoints: np.ndarray, k: int = 16) -> np.ndarray:
-    """PCA normals from k neighbours, each flipped to face the camera position that saw the point.
+def oriented_normals(points: np.ndarray, viewpoints: np.ndarray, k: int = 16,
+                     radius: float | None = None) -> np.ndarray:
+    """PCA normals, each flipped to face the camera position that saw the point.
 
-    Orienting towards each point's own viewpoint (not one global camera) is what lets screened
-    Poisson succeed where the 2020 report's unoriented normals failed.
+    Neighbours are all points within `radius` (at least k): a turntable cloud is dense along each
+    stripe and sparse between frames, so the k nearest neighbours alone lie on one stripe, are
+    collinear, and leave the normal undetermined; the radius (about the gap between stripes)
+    brings in the neighbouring stripes. Orienting towards each point's own viewpoint (not one
+    global camera) is what lets screened Poisson succeed where the 2020 report's normals failed.
     """
     import open3d as o3d
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
-    pc.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(knn=k))
+    if radius:
+        pc.estimate_normals(o3d.geometry.KDTreeSearchParamRadius(radius=radius))
+        # points with too few neighbours inside the radius fall back to the k nearest
+        n = np.asarray(pc.normals).copy()
+        counts = cKDTree(points).query_ball_point(points, radius, return_length=True)
+        sparse = counts < k
+        if sparse.any():
+            pc2 = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+            pc2.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(knn=k))
+            n[sparse] = np.asarray(pc2.normals)[sparse]
+        pc.normals = o3d.utility.Vector3dVector(n)
+    else:
+        pc.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(knn=k))
     n = np.asarray(pc.normals)
     flip = np.einsum("ij,ij->i", n, viewpoints - points) < 0
     n[flip] *= -1

@@ -10,12 +10,14 @@ from .mesh_io import TriMesh
 MESHERS = ("poisson", "delaunay")
 
 
-def poisson(points, normals, depth: int = 9, trim: float = 1.5, spacing: float | None = None) -> TriMesh:
+def poisson(points, normals, depth: int = 9, trim: float = 1.5, spacing=None) -> TriMesh:
     """Open3D screened Poisson on oriented normals, trimmed by distance from the measured points.
 
-    Vertices farther than `trim` x the cloud's sampling scale from every measured point are removed
+    Vertices farther than `trim` x the sampling distance from every measured point are removed
     with their faces (Poisson closes holes with invented surface; trimming by distance keeps only
     what was measured, unlike density-quantile trimming, which also eats measured thin areas).
+    `spacing` is a number, or a function of vertex positions giving the local sampling distance
+    (on a turntable the gap between stripes grows with the distance from the axis).
     """
     import open3d as o3d
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
@@ -26,7 +28,8 @@ def poisson(points, normals, depth: int = 9, trim: float = 1.5, spacing: float |
         from .cloud import mean_spacing
         spacing = mean_spacing(points)
     dist, _ = cKDTree(points).query(mesh.vertices, k=1)
-    return remove_vertices(mesh, dist > trim * max(spacing, 1e-12))
+    local = spacing(mesh.vertices) if callable(spacing) else spacing
+    return remove_vertices(mesh, dist > trim * np.maximum(local, 1e-12))
 
 
 def delaunay(points, alpha: float = 0.0) -> TriMesh:
@@ -48,8 +51,8 @@ def remove_vertices(mesh: TriMesh, drop: np.ndarray) -> TriMesh:
     return TriMesh(mesh.vertices[used], remap[faces])
 
 
-def build_mesh(points, normals, settings: dict, spacing: float | None = None) -> TriMesh:
-    """The mesher a preset names; `spacing` is the cloud's sampling scale (for trimming)."""
+def build_mesh(points, normals, settings: dict, spacing=None) -> TriMesh:
+    """The mesher a preset names; `spacing` is the cloud's sampling distance (for trimming)."""
     name = settings.get("mesher", "poisson")
     if name == "poisson":
         return poisson(points, normals, depth=int(settings.get("poisson_depth", 9)),

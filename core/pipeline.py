@@ -99,6 +99,26 @@ class CloudBuilder:
         return Cloud(*(np.concatenate(c) for c in cols))
 
 
+class LocalGap:
+    """Sampling distance at a position: half the gap between consecutive frames' stripes there
+    (radius from the axis x angular step / 2), at least the spacing along a stripe."""
+
+    def __init__(self, scan: Scan, along: float, step_rad: float):
+        self.centre, self.axis = scan.turntable.center, scan.turntable.axis
+        self.along, self.step = along, step_rad
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        rel = x - self.centre
+        radial = np.linalg.norm(rel - np.outer(rel @ self.axis, self.axis), axis=1)
+        return np.maximum(self.along, 0.5 * radial * self.step)
+
+
+def frame_step_rad(scan: Scan, image_skip: int = 1) -> float:
+    if len(scan.frames) < 2:
+        return 0.0
+    return float(np.radians(abs(scan.frames[1].angle_deg - scan.frames[0].angle_deg) * image_skip))
+
+
 def sampling_scale(c: Cloud, scan: Scan, image_skip: int = 1) -> float:
     """The cloud's sampling distance: the larger of the spacing along a stripe (nearest neighbour)
     and the gap between the stripes of consecutive frames (radius from the axis x angular step).
@@ -109,7 +129,7 @@ def sampling_scale(c: Cloud, scan: Scan, image_skip: int = 1) -> float:
     along = cloudmod.mean_spacing(c.points)
     if len(scan.frames) < 2 or len(c) == 0:
         return along
-    step = np.radians(abs(scan.frames[1].angle_deg - scan.frames[0].angle_deg) * image_skip)
+    step = frame_step_rad(scan, image_skip)
     rel = c.points - scan.turntable.center
     radial = np.linalg.norm(rel - np.outer(rel @ scan.turntable.axis, scan.turntable.axis), axis=1)
     return float(max(along, np.median(radial) * step))
@@ -182,9 +202,12 @@ def reconstruct(source, preset: dict, out_dir=None, truth_path=None, progress_st
         cloud, counts = clean_cloud(raw, settings, scale)
     counts = {"detected": builder.points_detected, **counts}
     with timer.stage("normals"):
-        normals = cloudmod.oriented_normals(cloud.points, cloud.viewpoints, k=int(settings.get("normal_k", 16)))
+        normals = cloudmod.oriented_normals(cloud.points, cloud.viewpoints, k=int(settings.get("normal_k", 16)),
+                                            radius=float(settings.get("normal_radius", 1.5)) * scale)
     with timer.stage("mesh"):
-        mesh = build_mesh(cloud.points, normals, settings, scale)
+        skip = int(settings.get("image_skip", 1))
+        gap = LocalGap(scan, cloudmod.mean_spacing(cloud.points), frame_step_rad(scan, skip))
+        mesh = build_mesh(cloud.points, normals, settings, gap)
     if len(mesh.faces) == 0:
         raise InputError(f"the mesher '{settings.get('mesher')}' produced no triangles from {len(cloud)} points", scan_dir)
     with timer.stage("write"):

@@ -50,6 +50,7 @@ SCHEMA = {
         "outlier_std": (float, 0.1, 100.0),
         "cluster_min_fraction": (float, 0.0, 0.5),
         "normal_k": (int, 3, 200),
+        "normal_radius": (float, 0.1, 20.0),
         "mesher": (str, ("poisson", "delaunay")),
         "poisson_depth": (int, 4, 12),
         "poisson_trim": (float, 0.5, 50.0),

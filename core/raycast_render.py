@@ -68,7 +68,8 @@ class RaycastRenderer:
         img[ok] = self.s.ambient * self.s.albedo * ndotv[ok, None]
         centre_u = np.full(self.shape[0], np.nan)
         if laser_on:
-            d = (pts - laser.point) @ laser.normal
+            d = np.full(n, np.inf)
+            d[ok] = (pts[ok] - laser.point) @ laser.normal
             sigma = self.s.stripe_sigma_px * self.px_world
             lit = ok & (np.abs(d) < 4 * sigma)
             idx = np.nonzero(lit)[0]
@@ -91,7 +92,7 @@ class RaycastRenderer:
     def _true_centres(self, d, ok, occluded, idx):
         """Sub-pixel u where the signed plane distance crosses zero along each row (first lit crossing)."""
         h, w = self.shape
-        dd = np.where(ok, d, np.nan).reshape(h, w)
+        dd = np.where(ok, d, np.nan).reshape(h, w)  # misses are NaN: no sign change
         lit = np.zeros(h * w, bool)
         lit[idx[~occluded]] = True
         lit = lit.reshape(h, w)

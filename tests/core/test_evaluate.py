@@ -1,0 +1,46 @@
+import numpy as np
+import pytest
+
+from turntable_scanner.core.evaluate import evaluate, point_to_mesh
+from turntable_scanner.core.mesh_io import TriMesh
+
+
+def _brute_point_triangle(p, a, b, c):
+    """Independent reference: minimise over a dense barycentric grid plus the edges."""
+    s = np.linspace(0, 1, 401)
+    u, v = np.meshgrid(s, s)
+    m = u + v <= 1
+    q = a + u[m, None] * (b - a) + v[m, None] * (c - a)
+    return np.linalg.norm(q - p, axis=1).min()
+
+
+def test_point_to_mesh_is_exact_point_to_triangle_not_point_to_vertex():
+    tri = TriMesh(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], float), np.array([[0, 1, 2]]))
+    pts = np.array([[0.25, 0.25, 0.3], [2.0, 0.0, 0.0], [0.5, 0.5, 0.0], [-1, -1, 1]])
+    d = point_to_mesh(pts, tri)
+    ref = [_brute_point_triangle(p, *tri.vertices) for p in pts]
+    assert np.allclose(d, ref, atol=2e-3)
+    assert d[0] == pytest.approx(0.3, abs=1e-6)  # above the face: the vertex distance would be 0.46
+
+
+def test_identical_meshes_score_100_and_shifted_meshes_fail(icosphere):
+    same = evaluate(icosphere, icosphere)
+    assert same["forward_pct"] == 100.0 and same["backward_pct"] == 100.0
+    assert same["passes_report_rule"]
+    assert same["fscore_0_5pct"] == 100.0
+    L = icosphere.longest_axis
+    moved = TriMesh(icosphere.vertices + [0, 0, 0.06 * L], icosphere.faces)
+    res = evaluate(icosphere, moved)
+    assert res["forward_pct"] < 50
+    assert not res["passes_report_rule"]  # forward distances above 5 % of L
+    assert res["forward"]["max_pct_L"] == pytest.approx(6.0, abs=0.3)
+
+
+def test_partial_reconstruction_is_accurate_forward_but_incomplete_backward(icosphere):
+    v, f = icosphere.vertices, icosphere.faces
+    keep = (v[f][:, :, 2] > 0).all(axis=1)  # upper half only
+    half = TriMesh(v, f[keep])
+    res = evaluate(icosphere, half)
+    assert res["forward_pct"] == 100.0
+    assert 40 < res["backward_pct"] < 70
+    assert res["recall_0_5pct"] < res["precision_0_5pct"]

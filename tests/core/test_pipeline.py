@@ -1,0 +1,85 @@
+"""End to end in the core: analytic renderer -> scan directory -> reconstruction -> report."""
+
+import json
+
+import numpy as np
+import pytest
+
+from turntable_scanner.core.errors import InputError
+from turntable_scanner.core.mesh_io import read_mesh
+from turntable_scanner.core.pipeline import reconstruct
+from turntable_scanner.core.raycast_render import RaycastRenderer, RaycastSettings
+from turntable_scanner.core.scan_format import load_scan
+from turntable_scanner.core.simulate import simulate_scan
+
+
+@pytest.fixture
+def sphere_scan(tmp_path, icosphere, tiny_preset):
+    simulate_scan(icosphere, tmp_path, tiny_preset, RaycastSettings(noise=2 / 255), object_name="sphere")
+    return tmp_path
+
+
+def test_reconstruction_of_a_simulated_scan_is_accurate(sphere_scan, tiny_preset):
+    report = reconstruct(sphere_scan, tiny_preset)
+    acc = report["accuracy"]
+    assert acc["forward_pct"] == 100.0
+    assert acc["forward"]["max_pct_L"] < 1.0
+    assert acc["backward_pct"] > 70.0  # one pose never sees the underside of a sphere
+    for name in ("cloud.ply", "cloud.pcd", "mesh.ply", "mesh.obj", "mesh.stl", "report.json", "report.html"):
+        assert (sphere_scan / name).stat().st_size > 0
+    on_disk = json.loads((sphere_scan / "report.json").read_text())
+    assert on_disk["accuracy"]["forward_pct"] == acc["forward_pct"]
+    assert set(on_disk["timings_s"]) >= {"decode", "detect", "triangulate", "filter", "mesh", "evaluate"}
+    html = (sphere_scan / "report.html").read_text()
+    assert "data:image/png;base64," in html and "forward accuracy" in html
+    assert len(read_mesh(sphere_scan / "mesh.stl").faces) == report["mesh"]["faces"]
+
+
+def test_report2020_preset_runs_on_the_same_frames(sphere_scan, tiny_preset):
+    from turntable_scanner.core.presets import load_preset
+    ref = load_preset("report-2020")
+    report = reconstruct(sphere_scan, ref, out_dir=sphere_scan / "ref")
+    assert report["preset"]["name"] == "report-2020"
+    assert report["accuracy"]["forward_pct"] > 90.0
+
+
+def test_renderer_true_centres_match_the_detector(icosphere, tiny_preset, tmp_path):
+    from turntable_scanner.core.detect import detect_subpixel, stripe_intensity
+    scan = simulate_scan(icosphere, tmp_path, {**tiny_preset, "capture": {**tiny_preset["capture"], "frames": 1}})
+    img, truth = RaycastRenderer(read_mesh(tmp_path / "truth.ply"), scan, RaycastSettings(stripe_sigma_px=1.5)).render(0.0)
+    found = detect_subpixel(stripe_intensity(img), min_support=0)
+    rows = ~np.isnan(truth[found.rows])
+    err = found.u[rows] - truth[found.rows][rows]
+    assert rows.sum() > 20
+    assert np.sqrt(np.mean(err ** 2)) < 0.1
+
+
+def test_missing_frame_is_named(sphere_scan, tiny_preset):
+    (sphere_scan / "scan_00/frames/laser_0003.tif").unlink()
+    with pytest.raises(InputError, match="laser_0003.tif"):
+        reconstruct(sphere_scan, tiny_preset)
+
+
+def test_corrupt_frame_is_named(sphere_scan, tiny_preset):
+    p = sphere_scan / "scan_00/frames/laser_0002.tif"
+    p.write_bytes(p.read_bytes()[:100])
+    with pytest.raises(InputError, match="laser_0002.tif.*corrupt"):
+        reconstruct(sphere_scan, tiny_preset)
+
+
+def test_frames_without_laser_are_an_error_not_an_empty_mesh(sphere_scan, tiny_preset):
+    from turntable_scanner.core.presets import with_overrides
+    blind = with_overrides(tiny_preset, **{"reconstruct.threshold": 1.0})
+    with pytest.raises(InputError, match="no laser stripe"):
+        reconstruct(sphere_scan, blind)
+
+
+def test_simulation_is_deterministic(icosphere, tiny_preset, tmp_path):
+    settings = RaycastSettings(noise=0.01, seed=3)
+    small = {**tiny_preset, "capture": {**tiny_preset["capture"], "frames": 3}}
+    simulate_scan(icosphere, tmp_path / "a", small, settings)
+    simulate_scan(icosphere, tmp_path / "b", small, settings)
+    for i in range(3):
+        name = f"scan_00/frames/laser_{i:04d}.tif"
+        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()
+    assert load_scan(tmp_path / "a/scan_00").frames == load_scan(tmp_path / "b/scan_00").frames

@@ -1,0 +1,49 @@
+import json
+
+import pytest
+
+from turntable_scanner.core.errors import InputError
+from turntable_scanner.core.presets import available, load_preset, with_overrides
+
+
+def test_shipped_presets_are_valid():
+    assert {"default", "demo", "quick", "report-2020"} <= set(available())
+    for name in available():
+        p = load_preset(name)
+        assert p["capture"]["frames"] > 0 and p["reconstruct"]["detector"]
+
+
+def test_report2020_preset_has_the_reports_defaults():
+    r = load_preset("report-2020")
+    assert r["capture"]["frames"] == 400 and r["capture"]["resolution_percent"] == 60
+    assert (r["capture"]["resolution_x"], r["capture"]["resolution_y"]) == (1920, 1080)
+    rc = r["reconstruct"]
+    assert (rc["detector"], rc["threshold"], rc["window"], rc["pixel_skip"], rc["image_skip"], rc["mesher"]) == \
+        ("report2020", 140.0, 5, 4, 1, "delaunay")
+
+
+@pytest.mark.parametrize("bad, field", [
+    ({"capture": {"frames": 0}}, "capture.frames"),
+    ({"capture": {"engine": "unreal"}}, "capture.engine"),
+    ({"reconstruct": {"mesherr": "poisson"}}, "mesherr"),
+    ({"rig": {"laser_angle_deg": "30"}}, "rig.laser_angle_deg"),
+    ({"extra": {}}, "extra"),
+])
+def test_bad_presets_name_the_field(tmp_path, bad, field):
+    path = tmp_path / "mine.json"
+    path.write_text(json.dumps(bad))
+    with pytest.raises(InputError) as exc:
+        load_preset(path)
+    assert field in str(exc.value) and "mine.json" in str(exc.value)
+
+
+def test_unknown_preset_lists_the_choices():
+    with pytest.raises(InputError, match="default"):
+        load_preset("nope")
+
+
+def test_overrides_are_validated():
+    p = with_overrides(load_preset("quick"), **{"capture.frames": 5, "capture.engine": None})
+    assert p["capture"]["frames"] == 5 and p["capture"]["engine"] == "eevee"
+    with pytest.raises(InputError, match="capture.frames"):
+        with_overrides(p, **{"capture.frames": -1})
