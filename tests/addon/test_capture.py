@@ -1,0 +1,72 @@
+"""Rendering with Blender (bpy from PyPI): tiny scans only, they are slow on a CPU."""
+
+import json
+
+import pytest
+
+from turntable_scanner.addon import cli
+
+pytestmark = pytest.mark.render
+
+
+def _scan(out, engine, frames=4, extra=()):
+    return cli.run(["scan", "suzanne", "--out", str(out), "--preset", "quick", "--frames", str(frames),
+                    "--resolution", "12", "--engine", engine, *extra])
+
+
+FINISHED = (cli.EXIT_OK, cli.EXIT_FLAGGED)  # 6 frames are too few for a good mesh: flagged is honest
+
+
+def test_eevee_scan_end_to_end_and_resume(tmp_path, capsys):
+    out = tmp_path / "eevee"
+    assert _scan(out, "eevee", frames=6) in FINISHED
+    err = capsys.readouterr().err
+    assert "frame 6/6" in err and "ETA" in err
+    first = json.loads((out / "report.json").read_text())
+    assert first["capture"]["frames_rendered"] == 6
+    _assert_cloud_on_truth(out)
+    scan = json.loads((out / "scan_00/scan.json").read_text())
+    assert scan["render"]["engine"].startswith("BLENDER_EEVEE")
+    assert scan["render"]["view_transform"] == "Raw"
+    for name in ("truth.ply", "mesh.ply", "mesh.obj", "mesh.stl", "cloud.ply", "report.html"):
+        assert (out / name).exists()
+
+    # an interrupted scan: two frames lost (one deleted, one truncated); --resume renders just those
+    import numpy as np
+    from turntable_scanner.core.images import read_frame
+    lost = out / "scan_00/frames/laser_0004.tif"
+    before = read_frame(lost)
+    lost.unlink()
+    p = out / "scan_00/frames/laser_0002.tif"
+    p.write_bytes(p.read_bytes()[:50])
+    assert _scan(out, "eevee", frames=6, extra=["--resume"]) in FINISHED
+    resumed = json.loads((out / "report.json").read_text())
+    assert resumed["capture"]["frames_rendered"] == 2 and resumed["capture"]["frames_reused"] == 4
+    assert np.array_equal(read_frame(lost), before)  # Blender renders the same frame again
+    assert resumed["points"] == first["points"]
+    for key in ("forward_pct", "backward_pct", "total_pct"):
+        assert resumed["accuracy"][key] == pytest.approx(first["accuracy"][key], abs=0.01)
+    # Open3D's threaded Poisson is not bit-reproducible; the statistics agree to float precision
+    assert resumed["accuracy"]["forward"]["mean"] == pytest.approx(first["accuracy"]["forward"]["mean"], rel=1e-4)
+
+
+def _assert_cloud_on_truth(out):
+    """The measured points of the Blender render lie on the ground truth (rig and contract agree)."""
+    import numpy as np
+    import open3d as o3d
+    from turntable_scanner.core.evaluate import point_to_mesh
+    from turntable_scanner.core.mesh_io import read_mesh
+    truth = read_mesh(out / "truth.ply")
+    pts = np.asarray(o3d.io.read_point_cloud(str(out / "cloud.ply")).points)
+    assert len(pts) > 100
+    d = point_to_mesh(pts, truth) / truth.longest_axis
+    print("cloud error percentiles 50/95/99/max, fraction of L:", np.percentile(d, [50, 95, 99, 100]))
+    assert np.percentile(d, 95) < 0.01 and np.median(d) < 0.003  # ~230 px wide frames: 1 px ~ 0.6 % of L
+
+
+def test_resume_refuses_a_different_scan(tmp_path, capsys):
+    out = tmp_path / "c"
+    assert _scan(out, "cycles", frames=3) in FINISHED
+    _assert_cloud_on_truth(out)
+    assert _scan(out, "cycles", frames=5, extra=["--resume"]) == cli.EXIT_INPUT
+    assert "different scan" in capsys.readouterr().err

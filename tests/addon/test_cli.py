@@ -1,0 +1,102 @@
+"""The command line: one parser, exit codes, and the same handler behind `blender --command`."""
+
+import json
+
+import pytest
+
+from turntable_scanner.addon import cli
+
+
+def test_help_and_usage_errors(capsys):
+    assert cli.run(["--help"]) == 0
+    assert "scan" in capsys.readouterr().out
+    assert cli.run(["scan"]) == cli.EXIT_INPUT  # MESH and --out missing
+    assert cli.run(["frobnicate"]) == cli.EXIT_INPUT
+
+
+def test_presets_lists_the_shipped_presets(capsys):
+    assert cli.run(["presets"]) == 0
+    out = capsys.readouterr().out
+    for name in ("default", "demo", "quick", "report-2020"):
+        assert name in out
+
+
+def test_evaluate_writes_json_and_flags_bad_meshes(tmp_path, icosphere, capsys):
+    from turntable_scanner.core.mesh_io import TriMesh, write_mesh
+    truth = write_mesh(icosphere, tmp_path / "truth.ply")
+    good = write_mesh(icosphere, tmp_path / "good.obj")
+    bad = write_mesh(TriMesh(icosphere.vertices * 1.2, icosphere.faces), tmp_path / "bad.stl")
+    assert cli.run(["evaluate", "--truth", str(truth), "--mesh", str(good), "--json", str(tmp_path / "a.json")]) == 0
+    assert json.loads((tmp_path / "a.json").read_text())["forward_pct"] == 100.0
+    assert cli.run(["evaluate", "--truth", str(truth), "--mesh", str(bad)]) == cli.EXIT_FLAGGED
+
+
+def test_input_errors_exit_2_and_name_the_file(tmp_path, capsys):
+    assert cli.run(["evaluate", "--truth", str(tmp_path / "nope.ply"), "--mesh", str(tmp_path / "x.ply")]) == 2
+    assert "nope.ply" in capsys.readouterr().err
+    assert cli.run(["reconstruct", str(tmp_path)]) == 2
+    assert "no scan here" in capsys.readouterr().err
+    empty = tmp_path / "empty.ply"
+    empty.write_text("ply\nformat ascii 1.0\nelement vertex 0\nelement face 0\nproperty list uchar int vertex_indices\nend_header\n")
+    assert cli.run(["scan", str(empty), "--out", str(tmp_path / "o"), "--engine", "raycast"]) == 2
+    assert "empty.ply" in capsys.readouterr().err
+
+
+def test_raycast_scan_and_reconstruct_from_disk(tmp_path, capsys):
+    out = tmp_path / "r"
+    args = ["scan", "suzanne", "--out", str(out), "--preset", "quick", "--frames", "24", "--resolution", "15",
+            "--engine", "raycast"]
+    assert cli.run(args) == 0
+    first = json.loads((out / "report.json").read_text())
+    text = capsys.readouterr()
+    assert "forward" in text.out and "frame 24/24" in text.err
+    assert cli.run(args) == 2  # the same --out again without --resume
+    assert "--resume" in capsys.readouterr().err
+    assert cli.run(["reconstruct", str(out), "--preset", "quick"]) == 0
+    again = json.loads((out / "report.json").read_text())
+    assert again["accuracy"]["forward_pct"] == first["accuracy"]["forward_pct"]
+    assert again["mesh"] == first["mesh"]
+
+
+def test_blender_command_handler_is_the_same_parser(monkeypatch, capsys):
+    """`blender --command turntable_scanner ...` calls the handler registered on enable."""
+    import bpy
+    from turntable_scanner.addon import registration
+    captured = {}
+
+    def fake_register(name, handler):
+        captured[name] = handler
+        return ("handle", name)
+
+    monkeypatch.setattr(bpy.utils, "register_cli_command", fake_register, raising=False)
+    monkeypatch.setattr(bpy.utils, "unregister_cli_command", lambda handle: None, raising=False)
+    registration.register()
+    try:
+        handler = captured["turntable_scanner"]
+        assert handler(["presets"]) == 0
+        assert "report-2020" in capsys.readouterr().out
+        assert handler(["scan"]) == cli.EXIT_INPUT
+    finally:
+        registration.unregister()
+
+
+def test_real_register_cli_command_accepts_the_handler():
+    import bpy
+    from turntable_scanner.addon.cli import blender_command
+    handle = bpy.utils.register_cli_command("turntable_scanner_probe", blender_command)
+    bpy.utils.unregister_cli_command(handle)
+
+
+def test_internal_errors_exit_1_with_one_line(monkeypatch, capsys, tmp_path):
+    from turntable_scanner.core import pipeline
+
+    def boom(*a, **k):
+        raise RuntimeError("kaboom")
+
+    monkeypatch.setattr(pipeline, "reconstruct", boom)
+    (tmp_path / "scan.json").write_text("{}")
+    assert cli.run(["reconstruct", str(tmp_path)]) == cli.EXIT_INTERNAL
+    err = capsys.readouterr().err
+    assert "kaboom" in err and "--debug" in err and "Traceback" not in err
+    assert cli.run(["--debug", "reconstruct", str(tmp_path)]) == cli.EXIT_INTERNAL
+    assert "Traceback" in capsys.readouterr().err
