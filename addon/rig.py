@@ -187,7 +187,9 @@ def create_rig(scene, ob: bpy.types.Object, preset: dict) -> RigGeometry:
     scene.world = world
     a = float(rig.get("ambient", 0.02))
     world.color = (a, a, a)
-    if hasattr(world, "use_nodes") and world.node_tree is not None:
+    if world.node_tree is None:  # Blender 4.x makes world node trees on request
+        world.use_nodes = True
+    if world.node_tree is not None:
         bg = next((n for n in world.node_tree.nodes if n.type == "BACKGROUND"), None)
         if bg is not None:
             bg.inputs["Color"].default_value = (a, a, a, 1.0)
