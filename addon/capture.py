@@ -189,6 +189,17 @@ def scan_file(mesh_spec: str, out_dir, preset: dict, resume: bool = False, progr
     return job.reconstruct(progress_stream)
 
 
+def load_trimesh(mesh_spec: str) -> TriMesh:
+    """A mesh file as a TriMesh, or Blender's Suzanne (made with bmesh) for 'suzanne'."""
+    if mesh_spec.lower() != "suzanne":
+        from ..core.mesh_io import read_mesh
+        return read_mesh(mesh_spec)
+    ob = rigmod.mesh_object_from_file("suzanne")
+    mesh = TriMesh(*rigmod.mesh_arrays(ob))
+    bpy.data.objects.remove(ob)
+    return mesh
+
+
 def _raycast_scan(mesh_spec, name, out_dir, preset, resume, progress_stream, reconstruct):
     """The analytic renderer (core.simulate) instead of Blender's: same scan contract, no GPU path."""
     from ..core.simulate import simulate_scan
@@ -197,13 +208,7 @@ def _raycast_scan(mesh_spec, name, out_dir, preset, resume, progress_stream, rec
     if existing.exists() and not resume:
         raise InputError(f"already holds a scan ({existing}); pass --resume to continue it, or choose "
                          "an empty --out directory", out_dir)
-    if mesh_spec.lower() == "suzanne":
-        reset_scene()
-        ob = rigmod.mesh_object_from_file("suzanne")
-        mesh = TriMesh(*rigmod.mesh_arrays(ob))
-    else:
-        from ..core.mesh_io import read_mesh
-        mesh = read_mesh(mesh_spec)
+    mesh = load_trimesh(mesh_spec)
     with timer.stage("render"):
         scan = simulate_scan(mesh, out_dir, preset, progress_stream=progress_stream, object_name=name, resume=resume)
     if not reconstruct:

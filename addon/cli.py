@@ -42,6 +42,24 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", type=Path, help="where to write cloud, mesh and report (default: DIR)")
     r.add_argument("--preset", default="default", help="preset whose reconstruct settings to use")
     r.add_argument("--truth", type=Path, help="ground-truth mesh (default: DIR/truth.ply when present)")
+    r.add_argument("--until", choices=("cloud", "mesh"), default="mesh",
+                   help="stop after the point cloud (frames to clouds only), or go on to the mesh (default)")
+    _reconstruct_flags(r)
+
+    m = sub.add_parser("mesh", help="mesh a point cloud (PLY/PCD with normals) and evaluate it")
+    m.add_argument("cloud", metavar="CLOUD", type=Path, help="cloud.ply or cloud.pcd (as written by reconstruct)")
+    m.add_argument("--out", required=True, type=Path, help="where to write the mesh and report")
+    m.add_argument("--preset", default="default", help="preset whose mesher settings to use")
+    m.add_argument("--truth", type=Path, help="ground-truth mesh to evaluate against")
+    _reconstruct_flags(m)
+
+    c = sub.add_parser("compare", help="scan meshes once (analytic renderer) and reconstruct with several presets")
+    c.add_argument("meshes", metavar="MESH", nargs="+", help="mesh files or 'suzanne'")
+    c.add_argument("--out", required=True, type=Path, help="result directory: one folder per object, compare.md/.csv/.json")
+    c.add_argument("--presets", nargs="+", default=["default", "report-2020"], help="presets to compare")
+    c.add_argument("--capture", default="default", help="preset whose capture settings make the frames")
+    c.add_argument("--frames", type=int, help="frames per turn (overrides the capture preset)")
+    c.add_argument("--resolution", type=int, metavar="PCT", help="resolution percentage (overrides the capture preset)")
 
     e = sub.add_parser("evaluate", help="accuracy of a mesh against a ground-truth mesh")
     e.add_argument("--truth", required=True, type=Path, help="ground-truth mesh")
@@ -52,6 +70,18 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _reconstruct_flags(p):
+    """The 2020 report's parameters as flags (they override the preset's reconstruct section)."""
+    g = p.add_argument_group("reconstruction overrides")
+    g.add_argument("--detector", choices=("subpixel", "report2020"))
+    g.add_argument("--threshold", type=float, help="laser threshold (0..1 linear for subpixel, 0..255 for report2020)")
+    g.add_argument("--window", type=int, help="Gaussian window length of the report2020 detector")
+    g.add_argument("--pixel-skip", type=int, help="use every Nth image row")
+    g.add_argument("--image-skip", type=int, help="use every Nth frame")
+    g.add_argument("--mesher", choices=("poisson", "delaunay", "alpha", "ball_pivoting", "grid"))
+    g.add_argument("--csv", type=Path, help="append a row of results to this CSV file")
+
+
 def _preset(args):
     from ..core.presets import load_preset, with_overrides
     preset = load_preset(args.preset)
@@ -60,6 +90,12 @@ def _preset(args):
         "capture.resolution_percent": getattr(args, "resolution", None),
         "capture.engine": getattr(args, "engine", None),
         "capture.samples": getattr(args, "samples", None),
+        "reconstruct.detector": getattr(args, "detector", None),
+        "reconstruct.threshold": getattr(args, "threshold", None),
+        "reconstruct.window": getattr(args, "window", None),
+        "reconstruct.pixel_skip": getattr(args, "pixel_skip", None),
+        "reconstruct.image_skip": getattr(args, "image_skip", None),
+        "reconstruct.mesher": getattr(args, "mesher", None),
     })
 
 
@@ -78,8 +114,22 @@ def _summary(report: dict, out: Path) -> str:
                      f"{cap['seconds_per_frame']:.2f} s per frame ({cap['engine']}), first frame {cap['first_frame_s']:.1f} s")
     lines.append("  stage timings (s): " + ", ".join(f"{k} {v:.2f}" for k, v in report["timings_s"].items()))
     lines.append(f"  points: {report['points']}")
+    if report.get("mesh"):
+        lines.append(f"  mesh: {report['mesh']['vertices']} vertices, {report['mesh']['faces']} faces")
     lines.append("  outputs: " + ", ".join(str(out / v) for v in report["outputs"].values()))
     return "\n".join(lines)
+
+
+def _object_name(spec: str) -> str:
+    return "suzanne" if spec.lower() == "suzanne" else Path(spec).stem
+
+
+def _done(report: dict, out: Path, csv_path) -> int:
+    if csv_path:
+        from ..core.report import csv_row, write_csv
+        write_csv(csv_path, [csv_row(report)], append=True)
+    print(_summary(report, out))
+    return EXIT_FLAGGED if _flagged(report) else EXIT_OK
 
 
 def _flagged(report: dict) -> bool:
@@ -112,11 +162,21 @@ def run(argv) -> int:
             return EXIT_FLAGGED if not acc["passes_report_rule"] else EXIT_OK
         if args.command == "reconstruct":
             from ..core.pipeline import reconstruct
-            preset = _preset(args)
-            report = reconstruct(args.dir, preset, out_dir=args.out, truth_path=args.truth)
-            out = Path(args.out or (args.dir if not (args.dir / "scan.json").exists() else args.dir))
-            print(_summary(report, out))
-            return EXIT_FLAGGED if _flagged(report) else EXIT_OK
+            report = reconstruct(args.dir, _preset(args), out_dir=args.out, truth_path=args.truth, until=args.until)
+            return _done(report, Path(args.out or args.dir), args.csv)
+        if args.command == "mesh":
+            from ..core.pipeline import mesh_cloud
+            return _done(mesh_cloud(args.cloud, _preset(args), args.out, args.truth), args.out, args.csv)
+        if args.command == "compare":
+            from ..core.compare import compare_presets, markdown_table
+            from ..core.presets import load_preset
+            from .capture import load_trimesh
+            capture = _preset(argparse.Namespace(**{**vars(args), "preset": args.capture}))
+            objects = [(_object_name(m), load_trimesh(m)) for m in args.meshes]
+            rows = compare_presets(objects, [load_preset(p) for p in args.presets], args.out, capture,
+                                   progress_stream=sys.stderr)
+            print(markdown_table(rows))
+            return EXIT_FLAGGED if any(r["passes_report_rule"] is False for r in rows) else EXIT_OK
         if args.command == "scan":
             preset = _preset(args)
             from .capture import scan_file
@@ -125,8 +185,7 @@ def run(argv) -> int:
             if args.no_reconstruct:
                 print(f"Frames and scan.json in {report['scan_dir']}")
                 return EXIT_OK
-            print(_summary(report, args.out))
-            return EXIT_FLAGGED if _flagged(report) else EXIT_OK
+            return _done(report, args.out, None)
     except InputError as exc:
         print(f"turntable-scanner: error: {exc}", file=sys.stderr)
         return EXIT_INPUT

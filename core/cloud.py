@@ -19,6 +19,19 @@ def density_outliers(points: np.ndarray, k: int = 8, std_ratio: float = 3.0) -> 
     return d <= d.mean() + std_ratio * d.std()
 
 
+def statistical_outliers(points: np.ndarray, k: int = 20, std_ratio: float = 2.0) -> np.ndarray:
+    """Open3D's statistical outlier removal; returns the mask of points to keep."""
+    import open3d as o3d
+    keep = np.zeros(len(points), bool)
+    if len(points) <= k:
+        keep[:] = True
+        return keep
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    _, idx = pc.remove_statistical_outlier(nb_neighbors=k, std_ratio=std_ratio)
+    keep[np.asarray(idx, dtype=np.int64)] = True
+    return keep
+
+
 def small_clusters(points: np.ndarray, radius: float, min_fraction: float = 0.01) -> np.ndarray:
     """Keep points in connected components (links shorter than radius) holding at least
     min_fraction of all points: drops isolated clumps of outliers.
@@ -64,6 +77,16 @@ def oriented_normals(points: np.ndarray, viewpoints: np.ndarray, k: int = 16,
     flip = np.einsum("ij,ij->i", n, viewpoints - points) < 0
     n[flip] *= -1
     return n
+
+
+def knn_distance(points: np.ndarray, k: int = 16, sample: int = 20000, seed: int = 0) -> float:
+    """Median distance to the k-th nearest neighbour (on a fixed sample)."""
+    if len(points) <= k:
+        return mean_spacing(points)
+    rng = np.random.default_rng(seed)
+    idx = rng.choice(len(points), size=min(sample, len(points)), replace=False)
+    dist, _ = cKDTree(points).query(points[idx], k=k + 1)
+    return float(np.median(dist[:, k]))
 
 
 def mean_spacing(points: np.ndarray, sample: int = 20000, seed: int = 0) -> float:

@@ -34,6 +34,8 @@ class TriMesh:
 
 
 def read_mesh(path) -> TriMesh:
+    """Read a triangle mesh. Vertices at equal positions are welded (STL and glTF store them per
+    face or per normal); glTF's +Y-up is turned to Blender's +Z-up, as Blender's importer does."""
     path = Path(path)
     if not path.exists():
         raise InputError("mesh file not found", path)
@@ -41,7 +43,11 @@ def read_mesh(path) -> TriMesh:
         raise InputError(f"unsupported mesh format {path.suffix!r}; expected one of {', '.join(MESH_SUFFIXES)}", path)
     import open3d as o3d
     m = o3d.io.read_triangle_mesh(str(path), enable_post_processing=False)
+    m.remove_duplicated_vertices()
     mesh = TriMesh.from_open3d(m)
+    if path.suffix.lower() in (".gltf", ".glb") and len(mesh.vertices):
+        x, y, z = mesh.vertices.T
+        mesh = TriMesh(np.stack([x, -z, y], axis=1), mesh.faces)
     if mesh.faces.size == 0 or mesh.vertices.size == 0:
         raise InputError(f"mesh has no triangles ({len(mesh.vertices)} vertices, 0 faces): "
                          "expected a surface mesh, not a point cloud or an empty file", path)
@@ -69,15 +75,32 @@ def write_mesh(mesh: TriMesh, path) -> Path:
     return path
 
 
-def write_cloud(points: np.ndarray, path, normals: np.ndarray | None = None) -> Path:
-    """Write a point cloud (PLY or PCD) atomically, with normals when given."""
+def write_cloud(points: np.ndarray, path, normals: np.ndarray | None = None, **attributes) -> Path:
+    """Write a point cloud (PLY or PCD) atomically, with normals and extra per-point attributes
+    (e.g. confidence, laser_id, frame) as PLY/PCD properties."""
     import open3d as o3d
     path = Path(path)
-    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, float)))
+    pc = o3d.t.geometry.PointCloud(o3d.core.Tensor(np.asarray(points, np.float64)))
     if normals is not None:
-        pc.normals = o3d.utility.Vector3dVector(np.asarray(normals, float))
+        pc.point.normals = o3d.core.Tensor(np.asarray(normals, np.float64))
+    for name, values in attributes.items():
+        v = np.asarray(values)
+        v = v.astype(np.float32) if v.dtype.kind == "f" else v.astype(np.int32)
+        setattr(pc.point, name, o3d.core.Tensor(v.reshape(len(v), -1)))
     tmp = _atomic_target(path)
-    if not o3d.io.write_point_cloud(str(tmp), pc, write_ascii=False):
+    if not o3d.t.io.write_point_cloud(str(tmp), pc):
         raise OSError(f"could not write {path}")
     os.replace(tmp, path)
     return path
+
+
+def read_cloud(path) -> tuple[np.ndarray, np.ndarray | None]:
+    """Points and normals (None if the file has none) of a PLY or PCD cloud."""
+    import open3d as o3d
+    path = Path(path)
+    if not path.exists():
+        raise InputError("point cloud file not found", path)
+    pc = o3d.io.read_point_cloud(str(path))
+    if len(pc.points) == 0:
+        raise InputError("point cloud is empty or unreadable: expected a PLY or PCD with points", path)
+    return np.asarray(pc.points), (np.asarray(pc.normals) if pc.has_normals() else None)

@@ -37,10 +37,11 @@ class Cloud:
     confidence: np.ndarray = field(default_factory=lambda: np.zeros(0))
     laser_id: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int16))
     frame: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int32))
+    row: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int32))  # image row of the stripe point
 
     def subset(self, keep: np.ndarray) -> "Cloud":
         return Cloud(self.points[keep], self.viewpoints[keep], self.confidence[keep],
-                     self.laser_id[keep], self.frame[keep])
+                     self.laser_id[keep], self.frame[keep], self.row[keep])
 
     def __len__(self):
         return len(self.points)
@@ -82,7 +83,8 @@ class CloudBuilder:
                 n = len(pts)
                 if n:
                     self._parts.append((pts, np.repeat(eye[None], n, 0), stripes.confidence[ok][inside],
-                                        np.full(n, laser.id, np.int16), np.full(n, frame.index, np.int32)))
+                                        np.full(n, laser.id, np.int16), np.full(n, frame.index, np.int32),
+                                        stripes.rows[ok][inside].astype(np.int32)))
         self.frames_done += 1
         return n
 
@@ -119,6 +121,14 @@ def frame_step_rad(scan: Scan, image_skip: int = 1) -> float:
     return float(np.radians(abs(scan.frames[1].angle_deg - scan.frames[0].angle_deg) * image_skip))
 
 
+def full_turn(scan: Scan) -> bool:
+    """Whether the frames cover a whole turn evenly (the last frame's next step is the first)."""
+    if len(scan.frames) < 2:
+        return False
+    step = scan.frames[1].angle_deg - scan.frames[0].angle_deg
+    return abs(scan.frames[-1].angle_deg + step - scan.frames[0].angle_deg - 360.0) < 1e-6
+
+
 def sampling_scale(c: Cloud, scan: Scan, image_skip: int = 1) -> float:
     """The cloud's sampling distance: the larger of the spacing along a stripe (nearest neighbour)
     and the gap between the stripes of consecutive frames (radius from the axis x angular step).
@@ -136,13 +146,17 @@ def sampling_scale(c: Cloud, scan: Scan, image_skip: int = 1) -> float:
 
 
 def clean_cloud(c: Cloud, settings: dict, scale: float) -> tuple[Cloud, dict]:
-    """The report's k-NN density outlier removal, then removal of small isolated clusters
-    (components linked within 2 x the sampling scale)."""
+    """The report's k-NN density outlier removal, optional statistical removal, then removal of
+    small isolated clusters (components linked within 2 x the sampling scale)."""
     counts = {"in_volume": len(c)}
     k = int(settings.get("outlier_k", 8))
     if k > 0 and len(c) > k:
         c = c.subset(cloudmod.density_outliers(c.points, k=k, std_ratio=float(settings.get("outlier_std", 3.0))))
     counts["after_density_filter"] = len(c)
+    ks = int(settings.get("statistical_k", 0))
+    if ks > 0 and len(c) > ks:
+        c = c.subset(cloudmod.statistical_outliers(c.points, k=ks, std_ratio=float(settings.get("statistical_std", 2.0))))
+        counts["after_statistical_filter"] = len(c)
     frac = float(settings.get("cluster_min_fraction", 0.0))
     if frac > 0 and len(c):
         c = c.subset(cloudmod.small_clusters(c.points, radius=2.0 * scale, min_fraction=frac))
@@ -164,11 +178,13 @@ def find_scans(source) -> list[Path]:
 
 
 def reconstruct(source, preset: dict, out_dir=None, truth_path=None, progress_stream=None,
-                timer: StageTimer | None = None, builder: CloudBuilder | None = None) -> dict:
+                timer: StageTimer | None = None, builder: CloudBuilder | None = None,
+                until: str = "mesh") -> dict:
     """Reconstruct the scan(s) in `source`, write cloud, mesh and report into out_dir; return the report.
 
     `builder` lets the capture side pass a CloudBuilder it already fed in-process while rendering;
-    otherwise the frames are read from disk.
+    otherwise the frames are read from disk. `until="cloud"` stops after writing the cloud (the
+    2020 report's "images to point clouds only" mode; `mesh_cloud` is the other half).
     """
     settings = preset["reconstruct"]
     timer = timer or StageTimer()
@@ -204,26 +220,59 @@ def reconstruct(source, preset: dict, out_dir=None, truth_path=None, progress_st
     with timer.stage("normals"):
         normals = cloudmod.oriented_normals(cloud.points, cloud.viewpoints, k=int(settings.get("normal_k", 16)),
                                             radius=float(settings.get("normal_radius", 1.5)) * scale)
+    if until == "cloud":
+        with timer.stage("write"):
+            outputs = _write_clouds(cloud, normals, out_dir)
+        report = _report(scan, scan_dir, out_dir, preset, builder, counts, scale, None, timer,
+                         time.perf_counter() - t_start, outputs)
+        write_json_atomic(out_dir / "report.json", report)
+        return report
     with timer.stage("mesh"):
         skip = int(settings.get("image_skip", 1))
         gap = LocalGap(scan, cloudmod.mean_spacing(cloud.points), frame_step_rad(scan, skip))
-        mesh = build_mesh(cloud.points, normals, settings, gap)
+        order = [f.index for f in scan.frames[::skip]]
+        mesh = build_mesh(cloud.points, normals, settings, gap,
+                          grid=(cloud.frame, cloud.row, order, int(settings.get("pixel_skip", 1)), full_turn(scan)))
     if len(mesh.faces) == 0:
         raise InputError(f"the mesher '{settings.get('mesher')}' produced no triangles from {len(cloud)} points", scan_dir)
     with timer.stage("write"):
-        outputs = {"cloud": write_cloud(cloud.points, out_dir / "cloud.ply", normals).name,
-                   "cloud_pcd": write_cloud(cloud.points, out_dir / "cloud.pcd", normals).name}
-        for suffix in ("ply", "obj", "stl"):
-            outputs[f"mesh_{suffix}"] = write_mesh(mesh, out_dir / f"mesh.{suffix}").name
+        outputs = {**_write_clouds(cloud, normals, out_dir), **write_meshes(mesh, out_dir)}
     reconstruct_s = time.perf_counter() - t_start
-
     truth_path = resolve_truth(truth_path, out_dir, scan)
-    accuracy, truth, fwd = None, None, None
+    return finish(mesh, truth_path, _report(scan, scan_dir, out_dir, preset, builder, counts, scale, mesh,
+                                           timer, reconstruct_s, outputs), out_dir, timer)
+
+
+def _write_clouds(cloud: Cloud, normals, out_dir: Path) -> dict:
+    attrs = {"confidence": cloud.confidence, "laser_id": cloud.laser_id, "frame": cloud.frame}
+    return {"cloud": write_cloud(cloud.points, out_dir / "cloud.ply", normals, **attrs).name,
+            "cloud_pcd": write_cloud(cloud.points, out_dir / "cloud.pcd", normals, **attrs).name}
+
+
+def write_meshes(mesh: TriMesh, out_dir: Path) -> dict:
+    return {f"mesh_{suffix}": write_mesh(mesh, out_dir / f"mesh.{suffix}").name for suffix in ("ply", "obj", "stl")}
+
+
+def finish(mesh: TriMesh, truth_path, report: dict, out_dir: Path, timer: StageTimer) -> dict:
+    """Evaluate against the truth (when there is one), write report.html and report.json."""
+    truth = None
     if truth_path is not None:
         with timer.stage("evaluate"):
             truth = read_mesh(truth_path)
-            accuracy = evaluate(truth, mesh)
-    report = {
+            report["accuracy"] = evaluate(truth, mesh)
+            report["truth"] = str(truth_path)
+    with timer.stage("report"):
+        from .report import write_report
+        write_report(report, out_dir, truth=truth, mesh=mesh)
+    report["timings_s"] = {**timer.as_dict(), "reconstruct_total": report["timings_s"]["reconstruct_total"]}
+    write_json_atomic(out_dir / "report.json", report)
+    return report
+
+
+def _report(scan, scan_dir, out_dir, preset, builder, counts, scale, mesh, timer, reconstruct_s, outputs) -> dict:
+    """report.json before evaluation (finish() adds truth and accuracy)."""
+    settings = preset["reconstruct"]
+    return {
         "format": REPORT_FORMAT,
         "version": REPORT_VERSION,
         "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
@@ -234,19 +283,53 @@ def reconstruct(source, preset: dict, out_dir=None, truth_path=None, progress_st
                    "image": [scan.camera.width, scan.camera.height], "render": scan.render}],
         "points": counts,
         "sampling_scale": scale,
-        "mesh": {"vertices": int(len(mesh.vertices)), "faces": int(len(mesh.faces))},
-        "truth": str(truth_path) if truth_path else None,
-        "accuracy": accuracy,
+        "mesh": {"vertices": int(len(mesh.vertices)), "faces": int(len(mesh.faces))} if mesh is not None else None,
+        "truth": None,
+        "accuracy": None,
         "timings_s": {**timer.as_dict(), "reconstruct_total": round(reconstruct_s, 4)},
         "outputs": {**outputs, "report_json": "report.json", "report_html": "report.html"},
         "machine": machine_info(),
     }
-    with timer.stage("report"):
-        from .report import write_report
-        write_report(report, out_dir, truth=truth, mesh=mesh)
-    report["timings_s"] = {**timer.as_dict(), "reconstruct_total": round(reconstruct_s, 4)}
-    write_json_atomic(out_dir / "report.json", report)
-    return report
+
+
+def mesh_cloud(cloud_path, preset: dict, out_dir, truth_path=None) -> dict:
+    """The 2020 report's "point clouds to mesh only" mode: a PLY/PCD cloud with normals to a mesh.
+
+    Without the scan there is no stripe gap to trim by: the sampling distance is the 16th
+    nearest-neighbour distance of the cloud.
+    """
+    settings = preset["reconstruct"]
+    timer = StageTimer()
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    points, normals = read_mesh_input_cloud(cloud_path, settings)
+    scale = cloudmod.knn_distance(points, 16)
+    with timer.stage("mesh"):
+        if settings.get("mesher", "poisson") == "grid":
+            raise InputError("the grid mesher needs the scan (frames and rows); use 'reconstruct' instead", cloud_path)
+        mesh = build_mesh(points, normals, settings, scale)
+    if len(mesh.faces) == 0:
+        raise InputError(f"the mesher '{settings.get('mesher')}' produced no triangles from {len(points)} points", cloud_path)
+    with timer.stage("write"):
+        outputs = write_meshes(mesh, out_dir)
+    report = {"format": REPORT_FORMAT, "version": REPORT_VERSION, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+              "object": Path(cloud_path).stem, "preset": {"name": preset.get("name"), "reconstruct": settings},
+              "scans": [], "points": {"input": int(len(points))}, "sampling_scale": scale,
+              "mesh": {"vertices": int(len(mesh.vertices)), "faces": int(len(mesh.faces))}, "truth": None,
+              "accuracy": None, "timings_s": {"reconstruct_total": round(time.perf_counter() - t0, 4)},
+              "outputs": {**outputs, "report_json": "report.json", "report_html": "report.html"},
+              "machine": machine_info()}
+    return finish(mesh, Path(truth_path) if truth_path else None, report, out_dir, timer)
+
+
+def read_mesh_input_cloud(cloud_path, settings):
+    from .mesh_io import read_cloud
+    points, normals = read_cloud(cloud_path)
+    if normals is None and settings.get("mesher", "poisson") in ("poisson", "ball_pivoting"):
+        raise InputError(f"the '{settings.get('mesher')}' mesher needs oriented normals and this cloud has none; "
+                         "write clouds with 'reconstruct --until cloud' (they carry normals)", cloud_path)
+    return points, normals
 
 
 def resolve_truth(truth_path, out_dir: Path, scan: Scan):

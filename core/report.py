@@ -118,6 +118,40 @@ def render_html(report: dict, figures: list[tuple[str, str]]) -> str:
     return f"<!doctype html><html><head><meta charset='utf-8'><title>Scan report</title><style>{style}</style></head><body>{''.join(parts)}</body></html>\n"
 
 
+CSV_COLUMNS = ("object", "preset", "forward_pct", "backward_pct", "total_pct", "passes_report_rule",
+               "max_forward_pct_L", "mean_forward_pct_L", "fscore_0_5pct", "fscore_1pct", "chamfer",
+               "points", "mesh_vertices", "mesh_faces", "reconstruct_s")
+
+
+def csv_row(report: dict) -> dict:
+    """One row of the verification table (like the 2020 report's verification CSV)."""
+    acc = report.get("accuracy") or {}
+    fwd = acc.get("forward", {})
+    return {
+        "object": report.get("object"), "preset": report["preset"]["name"],
+        "forward_pct": acc.get("forward_pct"), "backward_pct": acc.get("backward_pct"),
+        "total_pct": acc.get("total_pct"), "passes_report_rule": acc.get("passes_report_rule"),
+        "max_forward_pct_L": fwd.get("max_pct_L"), "mean_forward_pct_L": fwd.get("mean_pct_L"),
+        "fscore_0_5pct": acc.get("fscore_0_5pct"), "fscore_1pct": acc.get("fscore_1pct"),
+        "chamfer": acc.get("chamfer"), "points": report["points"].get("after_cluster_filter"),
+        "mesh_vertices": report["mesh"]["vertices"], "mesh_faces": report["mesh"]["faces"],
+        "reconstruct_s": report["timings_s"].get("reconstruct_total"),
+    }
+
+
+def write_csv(path, rows: list[dict], append: bool = False) -> Path:
+    """Write rows (dicts with CSV_COLUMNS); with append, add to an existing file (header once)."""
+    import csv
+    path = Path(path)
+    new = not (append and path.exists())
+    with open(path, "w" if new else "a", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=CSV_COLUMNS, extrasaction="ignore")
+        if new:
+            w.writeheader()
+        w.writerows(rows)
+    return path
+
+
 def write_report(report: dict, out_dir, truth: TriMesh | None = None, mesh: TriMesh | None = None) -> Path:
     figures = _figures(report, truth, mesh) if (report.get("accuracy") and truth is not None) else []
     path = Path(out_dir) / "report.html"

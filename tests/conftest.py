@@ -33,4 +33,4 @@ def icosphere():
 def tiny_preset():
     """The quick preset at a tiny image size and frame count, for fast end-to-end tests."""
     from turntable_scanner.core.presets import load_preset, with_overrides
-    return with_overrides(load_preset("quick"), **{"capture.frames": 36, "capture.resolution_percent": 20})
+    return with_overrides(load_preset("quick"), **{"capture.frames": 60, "capture.resolution_percent": 20})

@@ -51,6 +51,6 @@ fi
 [ -x "$VENV/bin/python" ] || "$PY" -m venv "$VENV"
 "$VENV/bin/python" -m pip install -q --upgrade pip
 "$VENV/bin/python" -m pip install -q -r requirements.txt
-"$VENV/bin/python" -m pip install -q --no-deps -e .
+"$VENV/bin/python" -m pip install -q --no-deps -e . > "$VENV/.editable-install.log" 2>&1 || { cat "$VENV/.editable-install.log"; exit 1; }
 "$VENV/bin/python" -c "import bpy, open3d, pyvista, scipy, skimage, tifffile; print('make setup: .venv ready: bpy', bpy.app.version_string, '- open3d', open3d.__version__)"
 echo "$want" > "$stamp"

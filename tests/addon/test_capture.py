@@ -23,6 +23,7 @@ def test_eevee_scan_end_to_end_and_resume(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "frame 6/6" in err and "ETA" in err
     first = json.loads((out / "report.json").read_text())
+    first_mesh = (out / "mesh.ply").read_bytes()
     assert first["capture"]["frames_rendered"] == 6
     _assert_cloud_on_truth(out)
     scan = json.loads((out / "scan_00/scan.json").read_text())
@@ -44,10 +45,8 @@ def test_eevee_scan_end_to_end_and_resume(tmp_path, capsys):
     assert resumed["capture"]["frames_rendered"] == 2 and resumed["capture"]["frames_reused"] == 4
     assert np.array_equal(read_frame(lost), before)  # Blender renders the same frame again
     assert resumed["points"] == first["points"]
-    for key in ("forward_pct", "backward_pct", "total_pct"):
-        assert resumed["accuracy"][key] == pytest.approx(first["accuracy"][key], abs=0.01)
-    # Open3D's threaded Poisson is not bit-reproducible; the statistics agree to float precision
-    assert resumed["accuracy"]["forward"]["mean"] == pytest.approx(first["accuracy"]["forward"]["mean"], rel=1e-4)
+    assert resumed["accuracy"] == first["accuracy"]  # same frames, same mesh, same numbers
+    assert (out / "mesh.ply").read_bytes() == first_mesh
 
 
 def _assert_cloud_on_truth(out):
