@@ -44,12 +44,13 @@ class ScanJob:
         n = int(cap.get("frames", 400))
         self.geo = rigmod.create_rig(scene, ob, preset)
         frames = [Frame(i, frame_name(i), 360.0 * i / n, 0) for i in range(n)]
+        off = [Frame(i, frame_name(i, False), 360.0 * i / n, None) for i in range(n)] if cap.get("laser_off") else []
         render = {"engine": scene.render.engine, "samples": int(cap.get("samples", 4)),
                   "resolution_percent": int(cap.get("resolution_percent", 100)),
                   "view_transform": scene.view_settings.view_transform, "file_format": "TIFF 16-bit linear",
                   "blender": bpy.app.version_string, "preset": preset.get("name")}
         self.scan = Scan(camera=self.geo.camera, lasers=[self.geo.laser], turntable=self.geo.turntable,
-                         frames=frames, encoding="linear", units="m", render=render,
+                         frames=frames, laser_off=off, encoding="linear", units="m", render=render,
                          truth={"mesh": "../truth.ply", "pose": np.eye(4).tolist()},
                          source={"object": object_name or ob.name}, root=self.scan_dir)
         self._check_out_dir(resume)
@@ -99,31 +100,42 @@ class ScanJob:
             path.unlink()  # a truncated frame from a crash: render it again
             return False
 
+    def _render_to(self, frame, laser_on: bool) -> bool:
+        """Make sure the frame's file exists (rendering it if not); True when it was rendered."""
+        path = self.scan.frame_path(frame)
+        if self._frame_on_disk(path):
+            return False
+        t0 = time.perf_counter()
+        with self.timer.stage("render"):
+            rigmod.set_turntable_angle(frame.angle_deg)
+            rigmod.set_laser(laser_on)
+            tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}.tif")
+            self.scene.render.filepath = str(tmp)
+            with _quiet_stdout():
+                bpy.ops.render.render(write_still=True, scene=self.scene.name)
+            rigmod.set_laser(True)
+            if not tmp.exists():
+                raise RuntimeError(f"Blender rendered frame {frame.index} but wrote no file {tmp}")
+            os.replace(tmp, path)
+        self.render_seconds.append(time.perf_counter() - t0)
+        return True
+
     def step(self) -> bool:
-        """Render (or reuse) the next frame and feed it to the reconstruction. False when done."""
+        """Render (or reuse) the next frame (and its laser-off partner) and feed it to the
+        reconstruction. False when done."""
         if self.done:
             return False
         frame = self.scan.frames[self.index]
-        path = self.scan.frame_path(frame)
-        if self._frame_on_disk(path):
-            self.builder.read_and_add(frame)
-            self.reused += 1
-            note = "on disk"
-        else:
-            t0 = time.perf_counter()
-            with self.timer.stage("render"):
-                rigmod.set_turntable_angle(frame.angle_deg)
-                tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}.tif")
-                self.scene.render.filepath = str(tmp)
-                with _quiet_stdout():
-                    bpy.ops.render.render(write_still=True, scene=self.scene.name)
-                if not tmp.exists():
-                    raise RuntimeError(f"Blender rendered frame {frame.index} but wrote no file {tmp}")
-                os.replace(tmp, path)
-            self.render_seconds.append(time.perf_counter() - t0)
-            self.builder.read_and_add(frame)
+        rendered = self._render_to(frame, True)
+        if self.index < len(self.scan.laser_off):
+            rendered |= self._render_to(self.scan.laser_off[self.index], False)
+        self.builder.read_and_add(frame)
+        if rendered:
             self.rendered += 1
             note = f"{self.render_seconds[-1]:.1f} s"
+        else:
+            self.reused += 1
+            note = "on disk"
         self.index += 1
         self.progress.step(note)
         return not self.done

@@ -34,6 +34,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--engine", choices=("eevee", "cycles", "raycast"),
                    help="render engine (overrides the preset); raycast is the analytic renderer, no Blender needed")
     s.add_argument("--samples", type=int, help="render samples per pixel (overrides the preset)")
+    s.add_argument("--laser-off", action="store_true", default=None,
+                   help="also render a laser-off frame at every step (subtracted before detection)")
     s.add_argument("--resume", action="store_true", help="continue a scan in --out from the frames on disk")
     s.add_argument("--no-reconstruct", action="store_true", help="only render the frames and scan.json")
 
@@ -90,6 +92,7 @@ def _preset(args):
         "capture.resolution_percent": getattr(args, "resolution", None),
         "capture.engine": getattr(args, "engine", None),
         "capture.samples": getattr(args, "samples", None),
+        "capture.laser_off": getattr(args, "laser_off", None),
         "reconstruct.detector": getattr(args, "detector", None),
         "reconstruct.threshold": getattr(args, "threshold", None),
         "reconstruct.window": getattr(args, "window", None),

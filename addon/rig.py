@@ -242,3 +242,8 @@ def configure_render(scene, preset: dict, w: int, h: int) -> None:
 def set_turntable_angle(angle_deg: float) -> None:
     tt = bpy.data.objects[TURNTABLE]
     tt.rotation_euler = (0.0, 0.0, math.radians(angle_deg))
+
+
+def set_laser(on: bool) -> None:
+    """Switch the laser on or off for the next render (laser-off frames see only ambient light)."""
+    bpy.data.objects[LASER].hide_render = not on

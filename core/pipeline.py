@@ -58,19 +58,22 @@ class CloudBuilder:
         self._parts: list[tuple] = []
         self.frames_done = 0
         self.points_detected = 0
-        self._background = None
+        self._laser_off = {f.index: f for f in scan.laser_off}
 
-    def background(self):
-        """The laser-off frame (ambient light and object texture), subtracted before detection."""
-        if self._background is None and self.scan.laser_off:
-            f = self.scan.laser_off[0]
-            cam = self.scan.camera
-            self._background = read_frame(self.scan.frame_path(f), cam.width, cam.height, self.scan.encoding)
-        return self._background
+    def background(self, frame):
+        """The laser-off frame taken at the same turntable step (same index): ambient light and the
+        object's own colour, subtracted before detection. None when the scan has none for it."""
+        off = self._laser_off.get(frame.index)
+        if off is None:
+            return None
+        cam = self.scan.camera
+        with self.timer.stage("decode"):
+            return read_frame(self.scan.frame_path(off), cam.width, cam.height, self.scan.encoding)
 
     def add_frame(self, frame, rgb: np.ndarray) -> int:
+        background = self.background(frame)
         with self.timer.stage("detect"):
-            stripes = detect(stripe_intensity(rgb, self.background()), self.settings)
+            stripes = detect(stripe_intensity(rgb, background), self.settings)
         self.points_detected += len(stripes)
         with self.timer.stage("triangulate"):
             n = 0

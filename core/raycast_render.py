@@ -26,6 +26,7 @@ class RaycastSettings:
     albedo: float = 0.8
     noise: float = 0.0  # standard deviation of additive sensor noise (0..1 scale)
     seed: int = 0
+    face_colors: np.ndarray | None = None  # (faces, 3) RGB albedo per face (a texture); None: grey albedo
 
 
 class RaycastRenderer:
@@ -62,10 +63,16 @@ class RaycastRenderer:
         normals = hit["primitive_normals"].numpy()
         ok = np.isfinite(t)
         pts = cam.center + self.dirs * t[:, None]
+        if self.s.face_colors is not None:
+            prim = hit["primitive_ids"].numpy()
+            albedo = np.zeros((n, 3), np.float32)
+            albedo[ok] = np.asarray(self.s.face_colors, np.float32)[prim[ok]]
+        else:
+            albedo = np.full((n, 3), self.s.albedo, np.float32)
         # Lambertian ambient term seen by the camera
         ndotv = np.abs(np.einsum("ij,ij->i", normals, -self.dirs))
         img = np.zeros((n, 3), np.float32)
-        img[ok] = self.s.ambient * self.s.albedo * ndotv[ok, None]
+        img[ok] = self.s.ambient * albedo[ok] * ndotv[ok, None]
         centre_u = np.full(self.shape[0], np.nan)
         if laser_on:
             d = np.full(n, np.inf)
@@ -80,7 +87,8 @@ class RaycastRenderer:
                 shadow = np.concatenate([pts[idx], to_laser], axis=1).astype(np.float32)
                 occluded = scene.test_occlusions(o3d.core.Tensor(shadow), tnear=1e-4, tfar=0.9999).numpy()
                 cos_l = np.abs(np.einsum("ij,ij->i", normals[idx], ldir))
-                val = self.s.peak * cos_l * np.exp(-0.5 * (d[idx] / sigma) ** 2) * (~occluded)
+                red = albedo[idx, 0] / self.s.albedo  # the laser is red: it reflects by the red albedo
+                val = self.s.peak * red * cos_l * np.exp(-0.5 * (d[idx] / sigma) ** 2) * (~occluded)
                 img[idx, 0] += val.astype(np.float32)
                 centre_u = self._true_centres(d, ok, occluded, idx)
         img = img.reshape(*self.shape, 3)

@@ -34,9 +34,9 @@ ENCODINGS = ("linear", "srgb")
 FRAME_DIR = "frames"
 
 
-def frame_name(i: int) -> str:
-    """File name of laser frame i inside a scan directory."""
-    return f"{FRAME_DIR}/laser_{i:04d}.tif"
+def frame_name(i: int, laser_on: bool = True) -> str:
+    """File name of frame i (laser on, or the laser-off frame of the same step) in a scan directory."""
+    return f"{FRAME_DIR}/{'laser' if laser_on else 'off'}_{i:04d}.tif"
 
 
 @dataclass(frozen=True)

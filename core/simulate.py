@@ -51,7 +51,9 @@ def simulate_scan(mesh: TriMesh, out_dir, preset: dict, settings: RaycastSetting
     scan_dir = out_dir / f"scan_{pose_index:02d}"
     (scan_dir / FRAME_DIR).mkdir(parents=True, exist_ok=True)
     frames = [Frame(i, frame_name(i), 360.0 * i / n, 0) for i in range(n)]
-    scan = Scan(camera=geo.camera, lasers=[geo.laser], turntable=geo.turntable, frames=frames,
+    off = [Frame(i, frame_name(i, False), 360.0 * i / n, None) for i in range(n)] \
+        if preset["capture"].get("laser_off") else []
+    scan = Scan(camera=geo.camera, lasers=[geo.laser], turntable=geo.turntable, frames=frames, laser_off=off,
                 encoding="linear", units="m",
                 render={"engine": "raycast", "stripe_sigma_px": settings.stripe_sigma_px, "peak": settings.peak,
                         "noise": settings.noise, "seed": settings.seed, "preset": preset.get("name")},
@@ -61,10 +63,11 @@ def simulate_scan(mesh: TriMesh, out_dir, preset: dict, settings: RaycastSetting
     save_scan(scan, scan_dir)
     renderer = RaycastRenderer(placed, scan, settings)
     prog = Progress(n, "frame", progress_stream, every=max(1, n // 10))
-    for f in frames:
-        path = scan.frame_path(f)
-        if not (resume and path.exists()):
-            img, _ = renderer.render(f.angle_deg, f.laser_id, frame_index=f.index)
-            write_frame(path, img)
+    for i, f in enumerate(frames):
+        for fr, on in ((f, True), *(((off[i], False),) if off else ())):
+            path = scan.frame_path(fr)
+            if not (resume and path.exists()):
+                img, _ = renderer.render(fr.angle_deg, 0, laser_on=on, frame_index=fr.index)
+                write_frame(path, img)
         prog.step()
     return scan

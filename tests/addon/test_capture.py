@@ -69,3 +69,17 @@ def test_resume_refuses_a_different_scan(tmp_path, capsys):
     _assert_cloud_on_truth(out)
     assert _scan(out, "cycles", frames=5, extra=["--resume"]) == cli.EXIT_INPUT
     assert "different scan" in capsys.readouterr().err
+
+
+def test_laser_off_frames_are_rendered_without_the_laser(tmp_path):
+    import numpy as np
+    from turntable_scanner.core.detect import stripe_intensity
+    from turntable_scanner.core.images import read_frame
+    out = tmp_path / "off"
+    assert _scan(out, "cycles", frames=3, extra=["--laser-off"]) in FINISHED
+    scan = json.loads((out / "scan_00/scan.json").read_text())
+    assert [f["file"] for f in scan["laser_off"]] == [f"frames/off_{i:04d}.tif" for i in range(3)]
+    on = read_frame(out / "scan_00/frames/laser_0001.tif")
+    off = read_frame(out / "scan_00/frames/off_0001.tif")
+    assert stripe_intensity(on).max() > 0.5 and stripe_intensity(off).max() < 0.05
+    _assert_cloud_on_truth(out)

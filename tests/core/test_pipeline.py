@@ -83,3 +83,33 @@ def test_simulation_is_deterministic(icosphere, tiny_preset, tmp_path):
         name = f"scan_00/frames/laser_{i:04d}.tif"
         assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()
     assert load_scan(tmp_path / "a/scan_00").frames == load_scan(tmp_path / "b/scan_00").frames
+
+
+def test_laser_off_frames_make_detection_robust_to_a_red_textured_object(tmp_path, icosphere, tiny_preset):
+    """Red patches under bright ambient light look like laser to a colour threshold; subtracting the
+    laser-off frame of the same step removes them."""
+    from turntable_scanner.core.evaluate import point_to_mesh
+    from turntable_scanner.core.presets import with_overrides
+    rng = np.random.default_rng(0)
+    colors = np.where(rng.random((len(icosphere.faces), 1)) < 0.3, [0.9, 0.1, 0.1], [0.6, 0.6, 0.6])
+    settings = RaycastSettings(ambient=0.6, face_colors=colors)
+    truth = read_mesh(simulate_scan(icosphere, tmp_path / "off", with_overrides(tiny_preset, **{"capture.laser_off": True}),
+                                    settings).root.parent / "truth.ply")
+    scan = load_scan(tmp_path / "off/scan_00")
+    assert len(scan.laser_off) == len(scan.frames)
+
+    def cloud_error(d, preset):
+        rep = reconstruct(d, preset, until="cloud")
+        import open3d as o3d
+        pts = np.asarray(o3d.io.read_point_cloud(str(d / "cloud.ply")).points)
+        return np.percentile(point_to_mesh(pts, truth) / truth.longest_axis, 95), rep
+
+    err_off, _ = cloud_error(tmp_path / "off", tiny_preset)
+    # the same frames without their laser-off partners
+    data = json.loads((tmp_path / "off/scan_00/scan.json").read_text())
+    data["laser_off"] = []
+    (tmp_path / "off/scan_00/scan.json").write_text(json.dumps(data))
+    err_plain, _ = cloud_error(tmp_path / "off", tiny_preset)
+    print("95th percentile cloud error, fraction of L: with laser-off", err_off, "without", err_plain)
+    assert err_off < 0.002
+    assert err_plain > 5 * err_off
