@@ -43,15 +43,34 @@ def test_report2020_preset_runs_on_the_same_frames(sphere_scan, tiny_preset):
     assert report["accuracy"]["forward_pct"] > 90.0
 
 
-def test_renderer_true_centres_match_the_detector(icosphere, tiny_preset, tmp_path):
-    from turntable_scanner.core.detect import detect_subpixel, stripe_intensity
-    scan = simulate_scan(icosphere, tmp_path, {**tiny_preset, "capture": {**tiny_preset["capture"], "frames": 1}})
-    img, truth = RaycastRenderer(read_mesh(tmp_path / "truth.ply"), scan, RaycastSettings(stripe_sigma_px=1.5)).render(0.0)
-    found = detect_subpixel(stripe_intensity(img), min_support=0)
-    rows = ~np.isnan(truth[found.rows])
-    err = found.u[rows] - truth[found.rows][rows]
-    assert rows.sum() > 20
-    assert np.sqrt(np.mean(err ** 2)) < 0.1
+@pytest.mark.parametrize("peak", [0.8, 3.0], ids=["unsaturated", "saturated"])
+def test_default_detector_is_within_005_px_of_the_renderers_true_centres(peak):
+    """Frames of the analytic renderer (a sphere, noise 2/255, stripe sigma 1 px) against its true
+    sub-pixel stripe centres: the README's detector accuracy numbers come from here."""
+    import open3d as o3d
+    from turntable_scanner.core.detect import detect, stripe_intensity
+    from turntable_scanner.core.mesh_io import TriMesh
+    from turntable_scanner.core.presets import load_preset, with_overrides
+    from turntable_scanner.core.rig_geometry import build_rig
+    from turntable_scanner.core.scan_format import Frame, Scan
+    from turntable_scanner.core.simulate import image_size, place_on_turntable
+    mesh, r, h = place_on_turntable(TriMesh.from_open3d(o3d.geometry.TriangleMesh.create_sphere(0.1, 60)))
+    preset = with_overrides(load_preset("default"), **{"capture.resolution_percent": 30})
+    geo = build_rig(r, h, *image_size(preset), preset["rig"])
+    scan = Scan(geo.camera, [geo.laser], geo.turntable, [Frame(0, "unused", 0.0)])
+    errors = []
+    for k, angle in enumerate(np.linspace(0, 90, 4)):
+        settings = RaycastSettings(stripe_sigma_px=1.0, peak=peak, noise=2 / 255, seed=k)
+        img, true_u = RaycastRenderer(mesh, scan, settings).render(angle, frame_index=k)
+        found = detect(stripe_intensity(img), preset["reconstruct"])
+        e = found.u - true_u[found.rows]
+        errors.append(e[np.isfinite(e)])
+    e = np.concatenate(errors)
+    rms = float(np.sqrt(np.mean(e ** 2)))
+    print(f"default detector vs true centres, peak {peak}: RMS {rms:.4f} px over {len(e)} rows")
+    assert len(e) > 500
+    assert np.all(np.abs(e) < 1.0)  # no gross outliers either
+    assert rms <= 0.05
 
 
 def test_missing_frame_is_named(sphere_scan, tiny_preset):
