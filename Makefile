@@ -3,7 +3,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 PLATFORMS ?= linux-x64
 
-.PHONY: setup demo test extension clean
+.PHONY: setup demo test extension compare clean
 
 setup:
 	@bash tools/setup.sh
@@ -21,3 +21,8 @@ extension: setup
 
 clean:
 	rm -rf out dist build .pytest_cache
+
+# The README's table: Suzanne and the six test meshes, one pose, default vs report-2020 on the same
+# frames (analytic renderer, 400 frames at 1152x648). About 5 minutes an object on 2 cores.
+compare: setup
+	$(BIN)/turntable-scanner compare suzanne tests/data/meshes/*.ply --out out/compare

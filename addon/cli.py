@@ -59,6 +59,8 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("meshes", metavar="MESH", nargs="+", help="mesh files or 'suzanne'")
     c.add_argument("--out", required=True, type=Path, help="result directory: one folder per object, compare.md/.csv/.json")
     c.add_argument("--presets", nargs="+", default=["default", "report-2020"], help="presets to compare")
+    c.add_argument("--meshers", nargs="+", choices=("poisson", "delaunay", "alpha", "ball_pivoting", "grid"),
+                   help="reconstruct each preset once per mesher (to choose a mesher by measurement)")
     c.add_argument("--capture", default="default", help="preset whose capture settings make the frames")
     c.add_argument("--frames", type=int, help="frames per turn (overrides the capture preset)")
     c.add_argument("--resolution", type=int, metavar="PCT", help="resolution percentage (overrides the capture preset)")
@@ -176,8 +178,12 @@ def run(argv) -> int:
             from .capture import load_trimesh
             capture = _preset(argparse.Namespace(**{**vars(args), "preset": args.capture}))
             objects = [(_object_name(m), load_trimesh(m)) for m in args.meshes]
-            rows = compare_presets(objects, [load_preset(p) for p in args.presets], args.out, capture,
-                                   progress_stream=sys.stderr)
+            presets = [load_preset(p) for p in args.presets]
+            if args.meshers:
+                from ..core.presets import with_overrides
+                presets = [{**with_overrides(p, **{"reconstruct.mesher": m}), "name": f"{p['name']}-{m}"}
+                           for p in presets for m in args.meshers]
+            rows = compare_presets(objects, presets, args.out, capture, progress_stream=sys.stderr)
             print(markdown_table(rows))
             return EXIT_FLAGGED if any(r["passes_report_rule"] is False for r in rows) else EXIT_OK
         if args.command == "scan":

@@ -31,30 +31,35 @@ def eevee_engine_id() -> str:
     raise RuntimeError(f"no Eevee render engine in this Blender (engines: {ids})")
 
 
+def object_from_trimesh(tri, name: str, collection=None) -> bpy.types.Object:
+    """A new mesh object from a core TriMesh (vertices and triangles), linked to collection
+    (default: the scene's master collection)."""
+    me = bpy.data.meshes.new(name)
+    me.vertices.add(len(tri.vertices))
+    me.vertices.foreach_set("co", tri.vertices.astype(np.float32).ravel())
+    me.loops.add(tri.faces.size)
+    me.loops.foreach_set("vertex_index", tri.faces.astype(np.int32).ravel())
+    me.polygons.add(len(tri.faces))
+    me.polygons.foreach_set("loop_start", np.arange(0, tri.faces.size, 3, dtype=np.int32))
+    me.update(calc_edges=True)
+    me.validate()
+    ob = bpy.data.objects.new(name, me)
+    (collection or bpy.context.scene.collection).objects.link(ob)
+    return ob
+
+
 def mesh_object_from_file(spec: str, name: str | None = None) -> bpy.types.Object:
     """A new mesh object from a PLY/OBJ/STL/glTF file, or Blender's Suzanne for 'suzanne'."""
-    if spec.lower() == "suzanne":
-        import bmesh
-        me = bpy.data.meshes.new("Suzanne")
-        bm = bmesh.new()
-        bmesh.ops.create_monkey(bm)
-        bmesh.ops.triangulate(bm, faces=bm.faces)
-        bm.to_mesh(me)
-        bm.free()
-        name = name or "Suzanne"
-    else:
-        tri = read_mesh(spec)
-        me = bpy.data.meshes.new(Path(spec).stem)
-        me.vertices.add(len(tri.vertices))
-        me.vertices.foreach_set("co", tri.vertices.astype(np.float32).ravel())
-        me.loops.add(tri.faces.size)
-        me.loops.foreach_set("vertex_index", tri.faces.astype(np.int32).ravel())
-        me.polygons.add(len(tri.faces))
-        me.polygons.foreach_set("loop_start", np.arange(0, tri.faces.size, 3, dtype=np.int32))
-        me.update(calc_edges=True)
-        me.validate()
-        name = name or Path(spec).stem
-    ob = bpy.data.objects.new(name, me)
+    if spec.lower() != "suzanne":
+        return object_from_trimesh(read_mesh(spec), name or Path(spec).stem)
+    import bmesh
+    me = bpy.data.meshes.new("Suzanne")
+    bm = bmesh.new()
+    bmesh.ops.create_monkey(bm)
+    bmesh.ops.triangulate(bm, faces=bm.faces)
+    bm.to_mesh(me)
+    bm.free()
+    ob = bpy.data.objects.new(name or "Suzanne", me)
     bpy.context.scene.collection.objects.link(ob)
     return ob
 

@@ -118,7 +118,7 @@ def render_html(report: dict, figures: list[tuple[str, str]]) -> str:
     return f"<!doctype html><html><head><meta charset='utf-8'><title>Scan report</title><style>{style}</style></head><body>{''.join(parts)}</body></html>\n"
 
 
-CSV_COLUMNS = ("object", "preset", "forward_pct", "backward_pct", "total_pct", "passes_report_rule",
+CSV_COLUMNS = ("object", "preset", "detector", "mesher", "forward_pct", "backward_pct", "total_pct", "passes_report_rule",
                "max_forward_pct_L", "mean_forward_pct_L", "fscore_0_5pct", "fscore_1pct", "chamfer",
                "points", "mesh_vertices", "mesh_faces", "reconstruct_s")
 
@@ -129,6 +129,7 @@ def csv_row(report: dict) -> dict:
     fwd = acc.get("forward", {})
     return {
         "object": report.get("object"), "preset": report["preset"]["name"],
+        "detector": report["preset"]["reconstruct"].get("detector"), "mesher": report["preset"]["reconstruct"].get("mesher"),
         "forward_pct": acc.get("forward_pct"), "backward_pct": acc.get("backward_pct"),
         "total_pct": acc.get("total_pct"), "passes_report_rule": acc.get("passes_report_rule"),
         "max_forward_pct_L": fwd.get("max_pct_L"), "mean_forward_pct_L": fwd.get("mean_pct_L"),
