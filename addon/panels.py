@@ -27,6 +27,17 @@ class VIEW3D_PT_turntable_scanner(bpy.types.Panel):
             box.label(text=f"Backward {s.backward_pct:.2f} %")
             box.label(text=f"Total {s.total_pct:.2f} %")
             box.label(text=s.last_report)
+        res = col.box()
+        res.label(text="Results", icon="MOD_MASK")
+        res.prop(s, "result_layout", text="")
+        op = res.operator("scanner.import_result", icon="IMPORT")
+        op.layout = s.result_layout
+        row = res.row(align=True)
+        row.prop(s, "truth_display", expand=True)
+        row = res.row(align=True)
+        row.operator("scanner.toggle_truth", icon="HIDE_OFF")
+        row.operator("scanner.toggle_legend", icon="COLOR", depress=s.show_legend)
+        res.operator("scanner.open_report", icon="URL")
 
 
 CLASSES = (VIEW3D_PT_turntable_scanner,)

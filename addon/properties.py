@@ -4,11 +4,22 @@ from __future__ import annotations
 
 import bpy
 from bpy.props import EnumProperty, FloatProperty, IntProperty, StringProperty
+from bpy.props import BoolProperty
 
 
 def _preset_items(self, context):
     from ..core.presets import available
     return [(n, n, f"Preset presets/{n}.json") for n in available()]
+
+
+def _update_truth_display(self, context):
+    from .result_import import result_objects, set_truth_display
+    set_truth_display(result_objects()[1], self.truth_display)
+
+
+def _update_show_legend(self, context):
+    from . import overlay
+    overlay.set_enabled(self.show_legend)
 
 
 class ScannerSettings(bpy.types.PropertyGroup):
@@ -27,6 +38,17 @@ class ScannerSettings(bpy.types.PropertyGroup):
     forward_pct: FloatProperty(name="Forward %", default=-1.0)
     backward_pct: FloatProperty(name="Backward %", default=-1.0)
     total_pct: FloatProperty(name="Total %", default=-1.0)
+    result_layout: EnumProperty(name="Layout", default="side_by_side",
+                                items=[("side_by_side", "Side by Side", "The ground truth beside the reconstruction (+X)"),
+                                       ("overlay", "Overlay", "The ground truth in place, over the reconstruction")],
+                                description="Where the imported ground truth goes")
+    truth_display: EnumProperty(name="Truth", default="SOLID", update=_update_truth_display,
+                                items=[("SOLID", "Solid", "The ground truth with its heat map"),
+                                       ("WIRE", "Wire", "The ground truth as a wireframe in front"),
+                                       ("HIDDEN", "Hidden", "The ground truth hidden")],
+                                description="How the imported ground truth is shown")
+    show_legend: BoolProperty(name="Legend", default=False, update=_update_show_legend,
+                              description="Draw the heat map's colour scale in the 3D views")
 
     def preset_dict(self) -> dict:
         from ..core.presets import load_preset, with_overrides

@@ -31,9 +31,8 @@ def eevee_engine_id() -> str:
     raise RuntimeError(f"no Eevee render engine in this Blender (engines: {ids})")
 
 
-def object_from_trimesh(tri, name: str, collection=None) -> bpy.types.Object:
-    """A new mesh object from a core TriMesh (vertices and triangles), linked to collection
-    (default: the scene's master collection)."""
+def mesh_from_trimesh(tri, name: str) -> bpy.types.Mesh:
+    """A new Blender mesh from a core TriMesh (vertices and triangles)."""
     me = bpy.data.meshes.new(name)
     me.vertices.add(len(tri.vertices))
     me.vertices.foreach_set("co", tri.vertices.astype(np.float32).ravel())
@@ -42,8 +41,13 @@ def object_from_trimesh(tri, name: str, collection=None) -> bpy.types.Object:
     me.polygons.add(len(tri.faces))
     me.polygons.foreach_set("loop_start", np.arange(0, tri.faces.size, 3, dtype=np.int32))
     me.update(calc_edges=True)
-    me.validate()
-    ob = bpy.data.objects.new(name, me)
+    me.validate(clean_customdata=False)
+    return me
+
+
+def object_from_trimesh(tri, name: str, collection=None) -> bpy.types.Object:
+    """A new mesh object from a core TriMesh, linked to collection (default: the scene's)."""
+    ob = bpy.data.objects.new(name, mesh_from_trimesh(tri, name))
     (collection or bpy.context.scene.collection).objects.link(ob)
     return ob
 
@@ -114,10 +118,11 @@ def _matte(name: str, albedo: float, color=(1.0, 1.0, 1.0)) -> bpy.types.Materia
     return mat
 
 
-def _collection(scene) -> bpy.types.Collection:
-    coll = bpy.data.collections.get(COLLECTION)
+def ensure_collection(scene, name: str = COLLECTION) -> bpy.types.Collection:
+    """The collection of that name, created if needed and linked under the scene."""
+    coll = bpy.data.collections.get(name)
     if coll is None:
-        coll = bpy.data.collections.new(COLLECTION)
+        coll = bpy.data.collections.new(name)
     if coll.name not in scene.collection.children:
         scene.collection.children.link(coll)
     return coll
@@ -137,7 +142,7 @@ def create_rig(scene, ob: bpy.types.Object, preset: dict) -> RigGeometry:
     w = max(16, int(cap.get("resolution_x", 1920) * pct))
     h = max(16, int(cap.get("resolution_y", 1080) * pct))
     geo = build_rig(radius, height, w, h, rig)
-    coll = _collection(scene)
+    coll = ensure_collection(scene)
 
     # Turntable: an empty that turns (the object is its child) and a dark disc for the eye.
     tt = bpy.data.objects.get(TURNTABLE) or bpy.data.objects.new(TURNTABLE, None)
