@@ -25,4 +25,4 @@ clean:
 # The README's table: Suzanne and the six test meshes, one pose, default vs report-2020 on the same
 # frames (analytic renderer, 400 frames at 1152x648). About 5 minutes an object on 2 cores.
 compare: setup
-	$(BIN)/turntable-scanner compare suzanne tests/data/meshes/*.ply --out out/compare
+	$(BIN)/turntable-scanner compare suzanne $(addprefix tests/data/meshes/,bowl_birdBath_ggg.ply bust_demosthenes_lowres.ply@+Y bust_nefertiti_hack.ply@+Y figurine_owl_ggg.ply skull_yahoojapan.ply@+Y vase_blackVase_ggg.ply) --out out/compare

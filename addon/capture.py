@@ -186,14 +186,14 @@ def reset_scene():
 
 
 def scan_file(mesh_spec: str, out_dir, preset: dict, resume: bool = False, progress_stream=None,
-              reconstruct: bool = True) -> dict:
+              reconstruct: bool = True, up: str = "+Z") -> dict:
     """Headless scan of a mesh file (or 'suzanne'): new scene, rig, frames, reconstruction, report."""
     out_dir = Path(out_dir).resolve()
     name = "suzanne" if mesh_spec.lower() == "suzanne" else Path(mesh_spec).stem
     if preset["capture"].get("engine") == "raycast":
-        return _raycast_scan(mesh_spec, name, out_dir, preset, resume, progress_stream, reconstruct)
+        return _raycast_scan(mesh_spec, name, out_dir, preset, resume, progress_stream, reconstruct, up)
     scene = reset_scene()
-    ob = rigmod.mesh_object_from_file(mesh_spec)
+    ob = rigmod.mesh_object_from_file(mesh_spec, up=up)
     job = ScanJob(scene, ob, out_dir, preset, resume=resume, progress_stream=progress_stream, object_name=name)
     job.run()
     if not reconstruct:
@@ -201,18 +201,18 @@ def scan_file(mesh_spec: str, out_dir, preset: dict, resume: bool = False, progr
     return job.reconstruct(progress_stream)
 
 
-def load_trimesh(mesh_spec: str) -> TriMesh:
-    """A mesh file as a TriMesh, or Blender's Suzanne (made with bmesh) for 'suzanne'."""
+def load_trimesh(mesh_spec: str, up: str = "+Z") -> TriMesh:
+    """A mesh file as a TriMesh (its `up` axis turned to +Z), or Blender's Suzanne for 'suzanne'."""
     if mesh_spec.lower() != "suzanne":
-        from ..core.mesh_io import read_mesh
-        return read_mesh(mesh_spec)
-    ob = rigmod.mesh_object_from_file("suzanne")
+        from ..core.mesh_io import read_mesh, set_up_axis
+        return set_up_axis(read_mesh(mesh_spec), up)
+    ob = rigmod.mesh_object_from_file("suzanne", up=up)
     mesh = TriMesh(*rigmod.mesh_arrays(ob))
     bpy.data.objects.remove(ob)
     return mesh
 
 
-def _raycast_scan(mesh_spec, name, out_dir, preset, resume, progress_stream, reconstruct):
+def _raycast_scan(mesh_spec, name, out_dir, preset, resume, progress_stream, reconstruct, up="+Z"):
     """The analytic renderer (core.simulate) instead of Blender's: same scan contract, no GPU path."""
     from ..core.simulate import simulate_scan
     timer = StageTimer()
@@ -220,7 +220,7 @@ def _raycast_scan(mesh_spec, name, out_dir, preset, resume, progress_stream, rec
     if existing.exists() and not resume:
         raise InputError(f"already holds a scan ({existing}); pass --resume to continue it, or choose "
                          "an empty --out directory", out_dir)
-    mesh = load_trimesh(mesh_spec)
+    mesh = load_trimesh(mesh_spec, up)
     with timer.stage("render"):
         scan = simulate_scan(mesh, out_dir, preset, progress_stream=progress_stream, object_name=name, resume=resume)
     if not reconstruct:

@@ -17,6 +17,7 @@ import traceback
 from pathlib import Path
 
 EXIT_OK, EXIT_INTERNAL, EXIT_INPUT, EXIT_FLAGGED = 0, 1, 2, 3
+UP_CHOICES = ("+X", "-X", "+Y", "-Y", "+Z", "-Z")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -28,6 +29,8 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("scan", help="render a turntable scan of a mesh, reconstruct it and report accuracy")
     s.add_argument("mesh", metavar="MESH", help="PLY/OBJ/STL/glTF file, or 'suzanne' for Blender's monkey")
     s.add_argument("--out", required=True, type=Path, help="result directory (created)")
+    s.add_argument("--up", default="+Z", choices=UP_CHOICES,
+                   help="the mesh's axis that points up (PLY/OBJ/STL carry none; many scans are +Y up)")
     s.add_argument("--preset", default="default", help="preset name in presets/ or a .json path (default: default)")
     s.add_argument("--frames", type=int, help="frames per turn (overrides the preset)")
     s.add_argument("--resolution", type=int, metavar="PCT", help="resolution percentage of the preset's image size")
@@ -56,7 +59,8 @@ def build_parser() -> argparse.ArgumentParser:
     _reconstruct_flags(m)
 
     c = sub.add_parser("compare", help="scan meshes once (analytic renderer) and reconstruct with several presets")
-    c.add_argument("meshes", metavar="MESH", nargs="+", help="mesh files or 'suzanne'")
+    c.add_argument("meshes", metavar="MESH", nargs="+",
+                   help="mesh files or 'suzanne'; FILE@+Y names the file's up axis (default +Z)")
     c.add_argument("--out", required=True, type=Path, help="result directory: one folder per object, compare.md/.csv/.json")
     c.add_argument("--presets", nargs="+", default=["default", "report-2020"], help="presets to compare")
     c.add_argument("--meshers", nargs="+", choices=("poisson", "delaunay", "alpha", "ball_pivoting", "grid"),
@@ -177,7 +181,10 @@ def run(argv) -> int:
             from ..core.presets import load_preset
             from .capture import load_trimesh
             capture = _preset(argparse.Namespace(**{**vars(args), "preset": args.capture}))
-            objects = [(_object_name(m), load_trimesh(m)) for m in args.meshes]
+            objects = []
+            for spec in args.meshes:
+                path, _, up = spec.partition("@")
+                objects.append((_object_name(path), load_trimesh(path, up or "+Z")))
             presets = [load_preset(p) for p in args.presets]
             if args.meshers:
                 from ..core.presets import with_overrides
@@ -190,7 +197,7 @@ def run(argv) -> int:
             preset = _preset(args)
             from .capture import scan_file
             report = scan_file(args.mesh, args.out, preset, resume=args.resume,
-                               reconstruct=not args.no_reconstruct)
+                               reconstruct=not args.no_reconstruct, up=args.up)
             if args.no_reconstruct:
                 print(f"Frames and scan.json in {report['scan_dir']}")
                 return EXIT_OK

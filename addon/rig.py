@@ -13,7 +13,7 @@ import bpy
 import numpy as np
 from mathutils import Matrix
 
-from ..core.mesh_io import read_mesh
+from ..core.mesh_io import read_mesh, set_up_axis
 from ..core.rig_geometry import RigGeometry, build_rig, cv_to_blender_camera
 
 COLLECTION = "Turntable Scanner Rig"
@@ -52,10 +52,11 @@ def object_from_trimesh(tri, name: str, collection=None) -> bpy.types.Object:
     return ob
 
 
-def mesh_object_from_file(spec: str, name: str | None = None) -> bpy.types.Object:
-    """A new mesh object from a PLY/OBJ/STL/glTF file, or Blender's Suzanne for 'suzanne'."""
+def mesh_object_from_file(spec: str, name: str | None = None, up: str = "+Z") -> bpy.types.Object:
+    """A new mesh object from a PLY/OBJ/STL/glTF file, or Blender's Suzanne for 'suzanne';
+    `up` names the file's axis that points up (it is turned to +Z)."""
     if spec.lower() != "suzanne":
-        return object_from_trimesh(read_mesh(spec), name or Path(spec).stem)
+        return object_from_trimesh(set_up_axis(read_mesh(spec), up), name or Path(spec).stem)
     import bmesh
     me = bpy.data.meshes.new("Suzanne")
     bm = bmesh.new()

@@ -11,6 +11,16 @@ import numpy as np
 from .errors import InputError
 
 MESH_SUFFIXES = (".ply", ".obj", ".stl", ".gltf", ".glb", ".off")
+# Proper rotations that turn the named axis of a mesh to +Z (Blender's up), like Blender's
+# importers' "Up" option: PLY/OBJ/STL carry no up axis, and many scans are +Y-up.
+UP_AXES = {
+    "+Z": np.eye(3),
+    "-Z": np.array([[1.0, 0, 0], [0, -1, 0], [0, 0, -1]]),
+    "+Y": np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]]),
+    "-Y": np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]]),
+    "+X": np.array([[0.0, 0, -1], [0, 1, 0], [1, 0, 0]]),
+    "-X": np.array([[0.0, 0, 1], [0, 1, 0], [-1, 0, 0]]),
+}
 
 
 @dataclass
@@ -31,6 +41,13 @@ class TriMesh:
     @staticmethod
     def from_open3d(m) -> "TriMesh":
         return TriMesh(np.asarray(m.vertices, dtype=np.float64), np.asarray(m.triangles, dtype=np.int64))
+
+
+def set_up_axis(mesh: TriMesh, up: str = "+Z") -> TriMesh:
+    """The mesh turned so that its `up` axis (one of UP_AXES) points along +Z."""
+    if up not in UP_AXES:
+        raise InputError(f"unknown up axis {up!r}; expected one of {', '.join(UP_AXES)}")
+    return mesh if up == "+Z" else TriMesh(mesh.vertices @ UP_AXES[up].T, mesh.faces)
 
 
 def read_mesh(path) -> TriMesh:

@@ -132,6 +132,19 @@ def full_turn(scan: Scan) -> bool:
     return abs(scan.frames[-1].angle_deg + step - scan.frames[0].angle_deg - 360.0) < 1e-6
 
 
+def link_distance(c: Cloud, scan: Scan, image_skip: int = 1) -> float:
+    """Distance that links a point to the stripes of the neighbouring frames almost everywhere:
+    twice the gap between stripes at the 95th percentile of the distance from the axis (the gap
+    grows with the radius, so the median gap would cut the outer parts into islands)."""
+    along = cloudmod.mean_spacing(c.points)
+    step = frame_step_rad(scan, image_skip)
+    if step == 0 or len(c) == 0:
+        return 2.0 * along
+    rel = c.points - scan.turntable.center
+    radial = np.linalg.norm(rel - np.outer(rel @ scan.turntable.axis, scan.turntable.axis), axis=1)
+    return float(2.0 * max(along, np.percentile(radial, 95) * step))
+
+
 def sampling_scale(c: Cloud, scan: Scan, image_skip: int = 1) -> float:
     """The cloud's sampling distance: the larger of the spacing along a stripe (nearest neighbour)
     and the gap between the stripes of consecutive frames (radius from the axis x angular step).
@@ -148,9 +161,9 @@ def sampling_scale(c: Cloud, scan: Scan, image_skip: int = 1) -> float:
     return float(max(along, np.median(radial) * step))
 
 
-def clean_cloud(c: Cloud, settings: dict, scale: float) -> tuple[Cloud, dict]:
+def clean_cloud(c: Cloud, settings: dict, scale: float, link: float | None = None) -> tuple[Cloud, dict]:
     """The report's k-NN density outlier removal, optional statistical removal, then removal of
-    small isolated clusters (components linked within 2 x the sampling scale)."""
+    small isolated clusters (components linked within `link`, default 2 x the sampling scale)."""
     counts = {"in_volume": len(c)}
     k = int(settings.get("outlier_k", 8))
     if k > 0 and len(c) > k:
@@ -162,7 +175,7 @@ def clean_cloud(c: Cloud, settings: dict, scale: float) -> tuple[Cloud, dict]:
         counts["after_statistical_filter"] = len(c)
     frac = float(settings.get("cluster_min_fraction", 0.0))
     if frac > 0 and len(c):
-        c = c.subset(cloudmod.small_clusters(c.points, radius=2.0 * scale, min_fraction=frac))
+        c = c.subset(cloudmod.small_clusters(c.points, radius=link or 2.0 * scale, min_fraction=frac))
     counts["after_cluster_filter"] = len(c)
     return c, counts
 
@@ -217,8 +230,9 @@ def reconstruct(source, preset: dict, out_dir=None, truth_path=None, progress_st
             "hits the object, its power, and the threshold", scan_dir)
 
     with timer.stage("filter"):
-        scale = sampling_scale(raw, scan, int(settings.get("image_skip", 1)))
-        cloud, counts = clean_cloud(raw, settings, scale)
+        skip = int(settings.get("image_skip", 1))
+        scale = sampling_scale(raw, scan, skip)
+        cloud, counts = clean_cloud(raw, settings, scale, link_distance(raw, scan, skip))
     counts = {"detected": builder.points_detected, **counts}
     with timer.stage("normals"):
         normals = cloudmod.oriented_normals(cloud.points, cloud.viewpoints, k=int(settings.get("normal_k", 16)),

@@ -32,3 +32,15 @@ def test_bad_meshes_are_named(tmp_path):
     (tmp_path / "e.obj").write_text("v 0 0 0\nv 1 0 0\n")
     with pytest.raises(InputError, match="e.obj.*no triangles"):
         read_mesh(tmp_path / "e.obj")
+
+
+@pytest.mark.parametrize("up", ["+X", "-X", "+Y", "-Y", "+Z", "-Z"])
+def test_up_axis_turns_that_axis_to_z(up):
+    from turntable_scanner.core.mesh_io import UP_AXES, set_up_axis
+    tip = {"X": [1.0, 0, 0], "Y": [0, 1.0, 0], "Z": [0, 0, 1.0]}[up[1]]
+    tip = np.array(tip) * (1 if up[0] == "+" else -1)
+    m = set_up_axis(TriMesh(np.array([tip, [0, 0, 0], [0.1, 0.2, 0.3]]), np.array([[0, 1, 2]])), up)
+    assert np.allclose(m.vertices[0], [0, 0, 1])
+    assert np.isclose(np.linalg.det(UP_AXES[up]), 1.0)
+    with pytest.raises(InputError, match="up axis"):
+        set_up_axis(m, "up")
