@@ -10,7 +10,7 @@ setup:
 
 demo: setup
 	rm -rf out/demo
-	$(BIN)/turntable-scanner scan suzanne --out out/demo --preset demo
+	$(BIN)/turntable-scanner scan suzanne --out out/demo --preset demo --heatmap
 
 test: setup
 	@$(BIN)/python -m pytest; rc=$$?; \

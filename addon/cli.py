@@ -41,6 +41,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also render a laser-off frame at every step (subtracted before detection)")
     s.add_argument("--resume", action="store_true", help="continue a scan in --out from the frames on disk")
     s.add_argument("--no-reconstruct", action="store_true", help="only render the frames and scan.json")
+    s.add_argument("--heatmap", action="store_true",
+                   help="also render heatmap.png (Blender, Eevee) of the result beside its ground truth, "
+                        "with the colour scale, and put it in report.html")
 
     r = sub.add_parser("reconstruct", help="reconstruct from the frames already in a scan or result directory")
     r.add_argument("dir", metavar="DIR", type=Path, help="a scan directory (scan.json) or a result directory (scan_NN/)")
@@ -201,6 +204,9 @@ def run(argv) -> int:
             if args.no_reconstruct:
                 print(f"Frames and scan.json in {report['scan_dir']}")
                 return EXIT_OK
+            if args.heatmap:
+                from .result_render import add_heatmap_to_report
+                report = add_heatmap_to_report(args.out)
             return _done(report, args.out, None)
     except InputError as exc:
         print(f"turntable-scanner: error: {exc}", file=sys.stderr)

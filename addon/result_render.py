@@ -281,6 +281,26 @@ def render_heatmap_png(result_dir, png_path, resolution=(960, 540), samples: int
     return png_path
 
 
+def add_heatmap_to_report(result_dir) -> dict:
+    """Render result_dir/heatmap.png and rewrite report.html with it first; returns the report."""
+    import json
+    import time
+    from ..core.mesh_io import read_mesh
+    from ..core.report import write_report
+    from ..core.scan_format import write_json_atomic
+    result_dir = Path(result_dir)
+    t0 = time.perf_counter()
+    png = render_heatmap_png(result_dir, result_dir / "heatmap.png")
+    report = json.loads((result_dir / "report.json").read_text())
+    report["timings_s"]["heatmap_render"] = round(time.perf_counter() - t0, 4)
+    report["outputs"]["heatmap"] = png.name
+    truth = read_mesh(result_dir / "truth.ply") if (result_dir / "truth.ply").exists() else None
+    write_report(report, result_dir, truth=truth, mesh=read_mesh(result_dir / "mesh.ply"),
+                 pictures=[("Heat map rendered by Blender: reconstruction (left) and ground truth (right)", png)])
+    write_json_atomic(result_dir / "report.json", report)
+    return report
+
+
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if len(argv) not in (2, 4):

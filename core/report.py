@@ -153,8 +153,13 @@ def write_csv(path, rows: list[dict], append: bool = False) -> Path:
     return path
 
 
-def write_report(report: dict, out_dir, truth: TriMesh | None = None, mesh: TriMesh | None = None) -> Path:
-    figures = _figures(report, truth, mesh) if (report.get("accuracy") and truth is not None) else []
+def write_report(report: dict, out_dir, truth: TriMesh | None = None, mesh: TriMesh | None = None,
+                 pictures: list[tuple[str, Path]] = ()) -> Path:
+    """report.html: figures computed here, plus `pictures` (title, PNG file) made elsewhere, such as
+    the Blender-rendered heat map."""
+    figures = [(title, base64.b64encode(Path(png).read_bytes()).decode()) for title, png in pictures]
+    if report.get("accuracy") and truth is not None:
+        figures += _figures(report, truth, mesh)
     path = Path(out_dir) / "report.html"
     tmp = path.with_name(f".report.tmp{os.getpid()}.html")
     tmp.write_text(render_html(report, figures))

@@ -36,7 +36,6 @@ pytestmark = [
     pytest.mark.render,
     pytest.mark.skipif(not sys.platform.startswith("linux") or os.uname().machine != "x86_64",
                        reason="builds and installs the linux-x64 zip"),
-    pytest.mark.skipif(importlib.util.find_spec("bpy") is None, reason="needs bpy (make setup)"),
 ]
 
 # Imported by the scan and bundled as wheels: they must come from the extension's site-packages.

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
-bpy = pytest.importorskip("bpy")
+import bpy  # noqa: E402  (bpy from PyPI is part of the test environment: never skip)
 
 from turntable_scanner.addon import result_import as ri  # noqa: E402
 
@@ -313,3 +315,16 @@ def test_legend_drawing_code_with_a_stand_in_gpu(result_dir, empty_scene, monkey
     assert sorted(set(made)) == ["SMOOTH_COLOR", "UNIFORM_COLOR"] and len(made) == 2  # made once each
     assert drawn == ["UNIFORM_COLOR", "SMOOTH_COLOR", "UNIFORM_COLOR"]
     assert "1 % L" in texts and "2 % L" in texts and any(t.endswith(" mm") for t in texts)
+
+
+@pytest.mark.render
+def test_scan_heatmap_flag_puts_the_blender_picture_in_report_html(tmp_path):
+    from turntable_scanner.addon import cli
+    out = tmp_path / "hm"
+    rc = cli.run(["scan", "suzanne", "--out", str(out), "--preset", "quick", "--engine", "raycast",
+                  "--frames", "36", "--resolution", "15", "--heatmap"])
+    assert rc in (cli.EXIT_OK, cli.EXIT_FLAGGED)
+    assert (out / "heatmap.png").stat().st_size > 10000
+    html = (out / "report.html").read_text()
+    assert "Heat map rendered by Blender" in html and html.count("data:image/png;base64,") == 3
+    assert json.loads((out / "report.json").read_text())["outputs"]["heatmap"] == "heatmap.png"
