@@ -97,6 +97,34 @@ class CloudBuilder:
             rgb = read_frame(self.scan.frame_path(frame), cam.width, cam.height, self.scan.encoding)
         return self.add_frame(frame, rgb)
 
+    def read_and_add_all(self, frames, progress: Progress | None = None, workers: int = 2) -> None:
+        """Add frames from disk, decoding the next few in threads while this one is detected
+        (zlib and numpy release the GIL); at most 2 x workers frames are held at once."""
+        from collections import deque
+        from concurrent.futures import ThreadPoolExecutor
+        cam = self.scan.camera
+
+        def load(f):
+            return read_frame(self.scan.frame_path(f), cam.width, cam.height, self.scan.encoding)
+
+        pending = deque()
+        todo = iter(frames)
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            for f in todo:
+                pending.append((f, pool.submit(load, f)))
+                if len(pending) >= 2 * workers:
+                    break
+            while pending:
+                frame, future = pending.popleft()
+                nxt = next(todo, None)
+                if nxt is not None:
+                    pending.append((nxt, pool.submit(load, nxt)))
+                with self.timer.stage("decode"):  # time spent waiting for a decoded frame
+                    rgb = future.result()
+                self.add_frame(frame, rgb)
+                if progress is not None:
+                    progress.step()
+
     def cloud(self) -> Cloud:
         if not self._parts:
             return Cloud()
@@ -219,9 +247,7 @@ def reconstruct(source, preset: dict, out_dir=None, truth_path=None, progress_st
         builder = CloudBuilder(scan, settings, timer)
         frames = scan.frames[:: int(settings.get("image_skip", 1))]
         prog = Progress(len(frames), "reconstruct frame", progress_stream, every=max(1, len(frames) // 10))
-        for frame in frames:
-            builder.read_and_add(frame)
-            prog.step()
+        builder.read_and_add_all(frames, prog)
     raw = builder.cloud()
     if len(raw) == 0:
         raise InputError(
