@@ -15,7 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.ndimage import gaussian_filter1d, maximum_filter1d
+from scipy.ndimage import gaussian_filter1d
 
 DETECTORS = ("subpixel", "report2020")
 
@@ -54,27 +54,24 @@ def detect_subpixel(intensity: np.ndarray, threshold: float = 0.08, min_width: i
     """
     img = intensity[::row_step] if row_step > 1 else intensity
     h, w = img.shape
-    weight = np.where(img > threshold, img - threshold, 0.0).astype(np.float64)
-    mask = weight > 0
-    if not mask.any():
+    flat = np.ascontiguousarray(img).ravel()
+    idx = np.flatnonzero(flat > threshold)  # only the few stripe pixels are touched after this
+    if idx.size == 0:
         return StripePoints.empty()
-    padded = np.zeros((h, w + 2), np.int8)
-    padded[:, 1:-1] = mask
-    edge = np.diff(padded, axis=1)
-    start_r, start_c = np.nonzero(edge == 1)
-    end_r, end_c = np.nonzero(edge == -1)  # exclusive end column; pairs with starts in row-major order
-    cols = np.arange(w, dtype=np.float64)
-    c0 = np.zeros((h, w + 1))
-    c1 = np.zeros((h, w + 1))
-    np.cumsum(weight, axis=1, out=c0[:, 1:])
-    np.cumsum(weight * cols, axis=1, out=c1[:, 1:])
-    s0 = c0[start_r, end_c] - c0[start_r, start_c]
-    s1 = c1[start_r, end_c] - c1[start_r, start_c]
+    row, col = np.divmod(idx, w)
+    # a run starts where the next above-threshold pixel is not the right neighbour in the same row
+    new = np.ones(idx.size, bool)
+    new[1:] = (np.diff(idx) != 1) | (np.diff(row) != 0)
+    starts = np.flatnonzero(new)
+    val = flat[idx].astype(np.float64)
+    wgt = val - threshold
+    s0 = np.add.reduceat(wgt, starts)
+    s1 = np.add.reduceat(wgt * col, starts)
+    peak = np.maximum.reduceat(val, starts)
+    width = np.diff(np.append(starts, idx.size))
     centre = s1 / s0 + 0.5  # pixel index -> continuous u of the pixel centre
-    width = end_c - start_c
-    peak = _run_peaks(img, start_r, start_c, end_c)
     keep = (width >= min_width) & (width <= max_width)
-    rows, u, peak = start_r[keep], centre[keep], peak[keep]
+    rows, u, peak = row[starts][keep], centre[keep], peak[keep]
     if rows.size and min_support > 0 and h > 1:
         rows_keep = _continuity(rows, u, h, w, max_jump, min_support)
         rows, u, peak = rows[rows_keep], u[rows_keep], peak[rows_keep]
@@ -82,25 +79,15 @@ def detect_subpixel(intensity: np.ndarray, threshold: float = 0.08, min_width: i
     return StripePoints((rows * row_step).astype(np.int32), u, confidence)
 
 
-def _run_peaks(img, r, s, e):
-    """Maximum of img over each run [s, e) of row r (one reduceat over start/end bounds)."""
-    w = img.shape[1]
-    flat = img.ravel()
-    starts = r * w + s
-    bounds = np.empty(starts.size * 2, dtype=np.int64)
-    bounds[0::2] = starts
-    bounds[1::2] = r * w + e
-    vals = np.maximum.reduceat(np.append(flat, 0.0), np.minimum(bounds, flat.size))
-    return vals[0::2]
-
-
 def _continuity(rows, u, h, w, max_jump, min_support):
-    """Keep runs that have a run in an adjacent row within max_jump px."""
-    occ = np.zeros((h + 2, w), bool)
-    occ[rows + 1, np.clip(u.astype(np.int64), 0, w - 1)] = True
-    occ = maximum_filter1d(occ, size=2 * int(np.ceil(max_jump)) + 1, axis=1)
-    col = np.clip(u.astype(np.int64), 0, w - 1)
-    support = occ[rows, col].astype(int) + occ[rows + 2, col].astype(int)
+    """Keep runs that have a run in an adjacent row within max_jump px (rows sorted, then u)."""
+    stride = w + 4 * max_jump + 8  # one row's keys never reach the next row's
+    keys = rows * stride + u
+    support = np.zeros(rows.size, int)
+    for dr in (-1, 1):
+        lo = np.searchsorted(keys, (rows + dr) * stride + u - max_jump, side="left")
+        hi = np.searchsorted(keys, (rows + dr) * stride + u + max_jump, side="right")
+        support += hi > lo
     return support >= min_support
 
 
