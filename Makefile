@@ -3,7 +3,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 PLATFORMS ?= linux-x64
 
-.PHONY: setup demo test extension compare clean
+.PHONY: setup demo test extension compare meshers clean
 
 setup:
 	@bash tools/setup.sh
@@ -22,7 +22,15 @@ extension: setup
 clean:
 	rm -rf out dist build .pytest_cache
 
-# The README's table: Suzanne and the six test meshes, one pose, default vs report-2020 on the same
-# frames (analytic renderer, 400 frames at 1152x648). About 5 minutes an object on 2 cores.
+# The README's tables: Suzanne and the six test meshes (three are +Y up), one pose, on the same
+# frames (analytic renderer, 400 frames at 1152x648; rendered once, about 4 minutes an object on
+# 2 cores, then reused). `compare`: default vs report-2020; `meshers`: the default with each mesher.
+MESHES := suzanne $(addprefix tests/data/meshes/,bowl_birdBath_ggg.ply bust_demosthenes_lowres.ply@+Y \
+	bust_nefertiti_hack.ply@+Y figurine_owl_ggg.ply skull_yahoojapan.ply@+Y vase_blackVase_ggg.ply)
+
 compare: setup
-	$(BIN)/turntable-scanner compare suzanne $(addprefix tests/data/meshes/,bowl_birdBath_ggg.ply bust_demosthenes_lowres.ply@+Y bust_nefertiti_hack.ply@+Y figurine_owl_ggg.ply skull_yahoojapan.ply@+Y vase_blackVase_ggg.ply) --out out/compare
+	$(BIN)/turntable-scanner compare $(MESHES) --out out/compare
+
+meshers: setup
+	$(BIN)/turntable-scanner compare $(MESHES) --out out/compare --presets default \
+		--meshers poisson grid ball_pivoting alpha --table meshers

@@ -69,6 +69,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--meshers", nargs="+", choices=("poisson", "delaunay", "alpha", "ball_pivoting", "grid"),
                    help="reconstruct each preset once per mesher (to choose a mesher by measurement)")
     c.add_argument("--capture", default="default", help="preset whose capture settings make the frames")
+    c.add_argument("--table", default="compare", help="name of the table files in --out (default: compare)")
     c.add_argument("--frames", type=int, help="frames per turn (overrides the capture preset)")
     c.add_argument("--resolution", type=int, metavar="PCT", help="resolution percentage (overrides the capture preset)")
 
@@ -193,7 +194,7 @@ def run(argv) -> int:
                 from ..core.presets import with_overrides
                 presets = [{**with_overrides(p, **{"reconstruct.mesher": m}), "name": f"{p['name']}-{m}"}
                            for p in presets for m in args.meshers]
-            rows = compare_presets(objects, presets, args.out, capture, progress_stream=sys.stderr)
+            rows = compare_presets(objects, presets, args.out, capture, progress_stream=sys.stderr, table=args.table)
             print(markdown_table(rows))
             return EXIT_FLAGGED if any(r["passes_report_rule"] is False for r in rows) else EXIT_OK
         if args.command == "scan":

@@ -21,8 +21,11 @@ TABLE_COLUMNS = (("forward %", "forward_pct"), ("backward %", "backward_pct"), (
 
 
 def compare_presets(objects: list[tuple[str, TriMesh]], presets: list[dict], out_dir, capture: dict,
-                    settings: RaycastSettings = RaycastSettings(noise=2 / 255), progress_stream=None) -> list[dict]:
-    """Scan each (name, mesh) with `capture` (a preset) and reconstruct it with every preset."""
+                    settings: RaycastSettings = RaycastSettings(noise=2 / 255), progress_stream=None,
+                    table: str = "compare") -> list[dict]:
+    """Scan each (name, mesh) with `capture` (a preset) and reconstruct it with every preset.
+
+    Scans already in out_dir/<name>/ are reused; the table goes to out_dir/<table>.md/.csv/.json."""
     out_dir = Path(out_dir)
     rows = []
     for name, mesh in objects:
@@ -37,9 +40,10 @@ def compare_presets(objects: list[tuple[str, TriMesh]], presets: list[dict], out
                 r = rows[-1]
                 print(f"{name} / {preset['name']}: forward {r['forward_pct']:.2f} %, backward {r['backward_pct']:.2f} %, "
                       f"{r['reconstruct_s']:.1f} s", file=progress_stream, flush=True)
-    write_csv(out_dir / "compare.csv", rows)
-    write_json_atomic(out_dir / "compare.json", {"capture": capture, "renderer": settings.__dict__, "rows": rows})
-    (out_dir / "compare.md").write_text(markdown_table(rows))
+    write_csv(out_dir / f"{table}.csv", rows)
+    renderer = {k: v for k, v in settings.__dict__.items() if k != "face_colors"}
+    write_json_atomic(out_dir / f"{table}.json", {"capture": capture, "renderer": renderer, "rows": rows})
+    (out_dir / f"{table}.md").write_text(markdown_table(rows))
     return rows
 
 
