@@ -57,10 +57,23 @@ def _figures(report: dict, truth: TriMesh, mesh: TriMesh) -> list[tuple[str, str
     return figs
 
 
+MAX_FIGURE_FACES = 100_000  # above this, the figure draws a depth-sorted sample of vertices instead
+
+
 def _front_view(ax, verts, faces, d, vmax):
-    """Faces drawn back to front as seen from -Y (painter's algorithm), coloured by vertex error."""
+    """Faces drawn back to front as seen from -Y (painter's algorithm), coloured by vertex error;
+    large meshes as a depth-sorted vertex scatter (drawing a million polygons takes seconds)."""
     from matplotlib.collections import PolyCollection
     import matplotlib.pyplot as plt
+    if len(faces) > MAX_FIGURE_FACES:
+        rng = np.random.default_rng(0)
+        pick = rng.choice(len(verts), size=min(len(verts), 2 * MAX_FIGURE_FACES), replace=False)
+        pick = pick[np.argsort(-verts[pick, 1])]
+        sc = ax.scatter(verts[pick, 0], verts[pick, 2], c=d[pick], s=0.5, cmap="turbo", vmin=0, vmax=vmax,
+                        linewidths=0, rasterized=True)
+        ax.set_aspect("equal")
+        ax.axis("off")
+        return sc
     tri = verts[faces]
     order = np.argsort(-tri[:, :, 1].mean(axis=1))  # far (large y) first
     polys = tri[order][:, :, [0, 2]]
