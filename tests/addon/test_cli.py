@@ -100,3 +100,32 @@ def test_internal_errors_exit_1_with_one_line(monkeypatch, capsys, tmp_path):
     assert "kaboom" in err and "--debug" in err and "Traceback" not in err
     assert cli.run(["--debug", "reconstruct", str(tmp_path)]) == cli.EXIT_INTERNAL
     assert "Traceback" in capsys.readouterr().err
+
+
+def test_driver_modes_flags_and_csv(tmp_path, capsys):
+    """frames -> clouds only, clouds -> mesh only, report flags and the verification CSV."""
+    import open3d as o3d
+    out = tmp_path / "s"
+    assert cli.run(["scan", "suzanne", "--out", str(out), "--preset", "quick", "--frames", "72",
+                    "--resolution", "15", "--engine", "raycast", "--no-reconstruct"]) == 0
+    clouds = tmp_path / "clouds"
+    csv = tmp_path / "results.csv"
+    assert cli.run(["reconstruct", str(out), "--preset", "quick", "--until", "cloud", "--out", str(clouds),
+                    "--pixel-skip", "2", "--threshold", "0.1"]) == 0
+    assert (clouds / "cloud.ply").exists() and not (clouds / "mesh.ply").exists()
+    attrs = o3d.t.io.read_point_cloud(str(clouds / "cloud.ply")).point
+    assert "confidence" in attrs and "laser_id" in attrs and "normals" in attrs
+    report = json.loads((clouds / "report.json").read_text())
+    assert report["preset"]["reconstruct"]["pixel_skip"] == 2 and report["preset"]["reconstruct"]["threshold"] == 0.1
+    for mesher in ("poisson", "ball_pivoting"):
+        rc = cli.run(["mesh", str(clouds / "cloud.ply"), "--out", str(tmp_path / mesher), "--mesher", mesher,
+                      "--truth", str(out / "truth.ply"), "--csv", str(csv)])
+        assert rc in (cli.EXIT_OK, cli.EXIT_FLAGGED)
+        acc = json.loads((tmp_path / mesher / "report.json").read_text())["accuracy"]
+        print(mesher, acc["forward_pct"], acc["backward_pct"])
+        assert acc["forward_pct"] > 90
+    rows = csv.read_text().splitlines()
+    assert len(rows) == 3 and rows[0].startswith("object,preset,detector,mesher")
+    assert ",poisson," in rows[1] and ",ball_pivoting," in rows[2]
+    assert cli.run(["mesh", str(clouds / "cloud.ply"), "--out", str(tmp_path / "g"), "--mesher", "grid"]) == 2
+    assert "grid mesher needs the scan" in capsys.readouterr().err

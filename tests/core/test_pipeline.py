@@ -13,8 +13,22 @@ from turntable_scanner.core.scan_format import load_scan
 from turntable_scanner.core.simulate import simulate_scan
 
 
+@pytest.fixture(scope="module")
+def sphere_scan(tmp_path_factory):
+    """One simulated scan of a sphere shared by the tests of this module (they write elsewhere in it
+    or only read it; the tests that damage frames make their own)."""
+    import open3d as o3d
+    from turntable_scanner.core.mesh_io import TriMesh
+    from turntable_scanner.core.presets import load_preset, with_overrides
+    d = tmp_path_factory.mktemp("sphere")
+    mesh = TriMesh.from_open3d(o3d.geometry.TriangleMesh.create_sphere(radius=0.1, resolution=24))
+    preset = with_overrides(load_preset("quick"), **{"capture.frames": 60, "capture.resolution_percent": 20})
+    simulate_scan(mesh, d, preset, RaycastSettings(noise=2 / 255), object_name="sphere")
+    return d
+
+
 @pytest.fixture
-def sphere_scan(tmp_path, icosphere, tiny_preset):
+def own_sphere_scan(tmp_path, icosphere, tiny_preset):
     simulate_scan(icosphere, tmp_path, tiny_preset, RaycastSettings(noise=2 / 255), object_name="sphere")
     return tmp_path
 
@@ -33,6 +47,17 @@ def test_reconstruction_of_a_simulated_scan_is_accurate(sphere_scan, tiny_preset
     html = (sphere_scan / "report.html").read_text()
     assert "data:image/png;base64," in html and "forward accuracy" in html
     assert len(read_mesh(sphere_scan / "mesh.stl").faces) == report["mesh"]["faces"]
+
+
+@pytest.mark.parametrize("mesher", ["grid", "ball_pivoting", "alpha", "delaunay"])
+def test_every_mesher_makes_an_accurate_mesh(sphere_scan, tiny_preset, mesher):
+    from turntable_scanner.core.presets import with_overrides
+    report = reconstruct(sphere_scan, with_overrides(tiny_preset, **{"reconstruct.mesher": mesher}),
+                         out_dir=sphere_scan / mesher)
+    assert report["mesh"]["faces"] > 100
+    assert report["accuracy"]["forward_pct"] > 99.0
+    if mesher != "delaunay":  # the convex hull spans what was not measured
+        assert report["accuracy"]["forward"]["max_pct_L"] < 2.0
 
 
 def test_report2020_preset_runs_on_the_same_frames(sphere_scan, tiny_preset):
@@ -73,17 +98,17 @@ def test_default_detector_is_within_005_px_of_the_renderers_true_centres(peak):
     assert rms <= 0.05
 
 
-def test_missing_frame_is_named(sphere_scan, tiny_preset):
-    (sphere_scan / "scan_00/frames/laser_0003.tif").unlink()
+def test_missing_frame_is_named(own_sphere_scan, tiny_preset):
+    (own_sphere_scan / "scan_00/frames/laser_0003.tif").unlink()
     with pytest.raises(InputError, match="laser_0003.tif"):
-        reconstruct(sphere_scan, tiny_preset)
+        reconstruct(own_sphere_scan, tiny_preset)
 
 
-def test_corrupt_frame_is_named(sphere_scan, tiny_preset):
-    p = sphere_scan / "scan_00/frames/laser_0002.tif"
+def test_corrupt_frame_is_named(own_sphere_scan, tiny_preset):
+    p = own_sphere_scan / "scan_00/frames/laser_0002.tif"
     p.write_bytes(p.read_bytes()[:100])
     with pytest.raises(InputError, match="laser_0002.tif.*corrupt"):
-        reconstruct(sphere_scan, tiny_preset)
+        reconstruct(own_sphere_scan, tiny_preset)
 
 
 def test_frames_without_laser_are_an_error_not_an_empty_mesh(sphere_scan, tiny_preset):
