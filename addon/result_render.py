@@ -272,7 +272,9 @@ def render_heatmap_png(result_dir, png_path, resolution=(960, 540), samples: int
     scene = build_heatmap_scene(result_dir, resolution, samples)
     try:
         scene.render.filepath = str(png_path)
-        bpy.ops.render.render(write_still=True, scene=scene.name)
+        from .capture import _quiet_stdout
+        with _quiet_stdout():
+            bpy.ops.render.render(write_still=True, scene=scene.name)
         if not png_path.exists():
             raise RuntimeError(f"Blender rendered the heat map but wrote no file {png_path}")
     finally:
