@@ -8,7 +8,6 @@ reused on --resume, so a cancelled or crashed scan loses nothing.
 
 from __future__ import annotations
 
-import json
 import os
 import time
 from contextlib import contextmanager
@@ -22,13 +21,9 @@ from ..core.errors import InputError
 from ..core.images import read_frame
 from ..core.mesh_io import TriMesh, write_mesh
 from ..core.progress import Progress
-from ..core.scan_format import FRAME_DIR, SCAN_JSON, Frame, Scan, frame_name, save_scan, scan_to_dict
+from ..core.scan_format import FRAME_DIR, Scan, check_output, save_scan, turntable_frames
 from ..core.timing import StageTimer
 from . import rig as rigmod
-
-def _comparable(d: dict) -> dict:
-    """The parts of scan.json that must match for --resume to continue the same scan."""
-    return {k: d.get(k) for k in ("image", "camera", "lasers", "turntable", "frames")}
 
 
 class ScanJob:
@@ -43,8 +38,7 @@ class ScanJob:
         cap = preset["capture"]
         n = int(cap.get("frames", 400))
         self.geo = rigmod.create_rig(scene, ob, preset)
-        frames = [Frame(i, frame_name(i), 360.0 * i / n, 0) for i in range(n)]
-        off = [Frame(i, frame_name(i, False), 360.0 * i / n, None) for i in range(n)] if cap.get("laser_off") else []
+        frames, off = turntable_frames(n, bool(cap.get("laser_off")))
         render = {"engine": scene.render.engine, "samples": int(cap.get("samples", 4)),
                   "resolution_percent": int(cap.get("resolution_percent", 100)),
                   "view_transform": scene.view_settings.view_transform, "file_format": "TIFF 16-bit linear",
@@ -53,7 +47,7 @@ class ScanJob:
                          frames=frames, laser_off=off, encoding="linear", units="m", render=render,
                          truth={"mesh": "../truth.ply", "pose": np.eye(4).tolist()},
                          source={"object": object_name or ob.name}, root=self.scan_dir)
-        self._check_out_dir(resume)
+        check_output(self.scan, resume)
         self.out_dir.mkdir(parents=True, exist_ok=True)
         (self.scan_dir / FRAME_DIR).mkdir(parents=True, exist_ok=True)
         self._write_truth()
@@ -64,19 +58,6 @@ class ScanJob:
         self.reused = 0
         self.render_seconds = []
         self.progress = Progress(n, "frame", progress_stream)
-
-    def _check_out_dir(self, resume: bool):
-        existing = self.scan_dir / SCAN_JSON
-        if not existing.exists():
-            return
-        if not resume:
-            raise InputError(f"already holds a scan ({existing}); pass --resume to continue it, or choose "
-                             "an empty --out directory", self.out_dir)
-        old = json.loads(existing.read_text())
-        new = json.loads(json.dumps(scan_to_dict(self.scan)))
-        if _comparable(old) != _comparable(new):
-            raise InputError("holds a different scan (other object, rig, preset or frame count) than this "
-                             "command would make; --resume only continues the same scan", existing)
 
     def _write_truth(self):
         verts, faces = rigmod.mesh_arrays(self.ob)
@@ -216,10 +197,6 @@ def _raycast_scan(mesh_spec, name, out_dir, preset, resume, progress_stream, rec
     """The analytic renderer (core.simulate) instead of Blender's: same scan contract, no GPU path."""
     from ..core.simulate import simulate_scan
     timer = StageTimer()
-    existing = out_dir / "scan_00" / SCAN_JSON
-    if existing.exists() and not resume:
-        raise InputError(f"already holds a scan ({existing}); pass --resume to continue it, or choose "
-                         "an empty --out directory", out_dir)
     mesh = load_trimesh(mesh_spec, up)
     with timer.stage("render"):
         scan = simulate_scan(mesh, out_dir, preset, progress_stream=progress_stream, object_name=name, resume=resume)

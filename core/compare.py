@@ -6,13 +6,12 @@ reproducible), then reconstructed with every preset from the same frames on disk
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from .mesh_io import TriMesh
 from .pipeline import reconstruct
 from .raycast_render import RaycastSettings
-from .report import CSV_COLUMNS, csv_row, write_csv
+from .report import csv_row, write_csv
 from .scan_format import write_json_atomic
 from .simulate import simulate_scan
 

@@ -108,6 +108,32 @@ class Scan:
         raise KeyError(laser_id)
 
 
+def turntable_frames(n: int, laser_off: bool = False) -> tuple[list, list]:
+    """Frames of one even turn in n steps (laser 0 on), and their laser-off partners if asked."""
+    frames = [Frame(i, frame_name(i), 360.0 * i / n, 0) for i in range(n)]
+    off = [Frame(i, frame_name(i, False), 360.0 * i / n, None) for i in range(n)] if laser_off else []
+    return frames, off
+
+
+def check_output(scan: Scan, resume: bool) -> None:
+    """Refuse to overwrite a scan already in scan.root, and to --resume a different one."""
+    existing = Path(scan.root) / SCAN_JSON
+    if not existing.exists():
+        return
+    if not resume:
+        raise InputError(f"already holds a scan ({existing}); pass --resume to continue it, or choose "
+                         "an empty --out directory", Path(scan.root).parent)
+    keys = ("image", "camera", "lasers", "turntable", "frames", "laser_off")
+    try:
+        old = json.loads(existing.read_text())
+    except json.JSONDecodeError:
+        raise InputError("is not valid JSON; delete it to start the scan again", existing) from None
+    new = json.loads(json.dumps(scan_to_dict(scan)))
+    if {k: old.get(k) for k in keys} != {k: new.get(k) for k in keys}:
+        raise InputError("holds a different scan (other object, rig, preset or frame count) than this "
+                         "command would make; --resume only continues the same scan", existing)
+
+
 # ---------------------------------------------------------------- writing
 
 def _list(a):

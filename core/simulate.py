@@ -16,7 +16,7 @@ from .mesh_io import TriMesh, write_mesh
 from .progress import Progress
 from .raycast_render import RaycastRenderer, RaycastSettings
 from .rig_geometry import build_rig
-from .scan_format import FRAME_DIR, Frame, Scan, frame_name, save_scan
+from .scan_format import FRAME_DIR, Scan, check_output, save_scan, turntable_frames
 
 
 def place_on_turntable(mesh: TriMesh) -> tuple[TriMesh, float, float]:
@@ -50,15 +50,14 @@ def simulate_scan(mesh: TriMesh, out_dir, preset: dict, settings: RaycastSetting
     n = int(preset["capture"].get("frames", 400))
     scan_dir = out_dir / f"scan_{pose_index:02d}"
     (scan_dir / FRAME_DIR).mkdir(parents=True, exist_ok=True)
-    frames = [Frame(i, frame_name(i), 360.0 * i / n, 0) for i in range(n)]
-    off = [Frame(i, frame_name(i, False), 360.0 * i / n, None) for i in range(n)] \
-        if preset["capture"].get("laser_off") else []
+    frames, off = turntable_frames(n, bool(preset["capture"].get("laser_off")))
     scan = Scan(camera=geo.camera, lasers=[geo.laser], turntable=geo.turntable, frames=frames, laser_off=off,
                 encoding="linear", units="m",
                 render={"engine": "raycast", "stripe_sigma_px": settings.stripe_sigma_px, "peak": settings.peak,
                         "noise": settings.noise, "seed": settings.seed, "preset": preset.get("name")},
                 truth={"mesh": "../truth.ply", "pose": np.eye(4).tolist()},
                 source={"object": object_name}, root=scan_dir)
+    check_output(scan, resume)
     write_mesh(placed, out_dir / "truth.ply")
     save_scan(scan, scan_dir)
     renderer = RaycastRenderer(placed, scan, settings)

@@ -72,7 +72,6 @@ def test_resume_refuses_a_different_scan(tmp_path, capsys):
 
 
 def test_laser_off_frames_are_rendered_without_the_laser(tmp_path):
-    import numpy as np
     from turntable_scanner.core.detect import stripe_intensity
     from turntable_scanner.core.images import read_frame
     out = tmp_path / "off"

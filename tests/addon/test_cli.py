@@ -2,7 +2,6 @@
 
 import json
 
-import pytest
 
 from turntable_scanner.addon import cli
 
