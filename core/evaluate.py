@@ -25,6 +25,21 @@ def point_to_mesh(points: np.ndarray, mesh: TriMesh) -> np.ndarray:
     return scene.compute_distance(q).numpy().astype(np.float64)
 
 
+def sample_faces(mesh: TriMesh, n: int, seed: int = 0) -> np.ndarray:
+    """n points uniformly distributed over the mesh's area (area-weighted triangle choice)."""
+    tri = mesh.vertices[mesh.faces]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    if len(tri) == 0 or area.sum() <= 0:
+        return np.zeros((0, 3))
+    rng = np.random.default_rng(seed)
+    f = rng.choice(len(tri), size=n, p=area / area.sum())
+    r1, r2 = rng.random(n), rng.random(n)
+    s = np.sqrt(r1)
+    w0, w1, w2 = 1 - s, s * (1 - r2), s * r2
+    t = tri[f]
+    return w0[:, None] * t[:, 0] + w1[:, None] * t[:, 1] + w2[:, None] * t[:, 2]
+
+
 def _stats(d: np.ndarray, L: float) -> dict:
     if d.size == 0:
         return {"mean": None, "rms": None, "p95": None, "max": None}
@@ -33,12 +48,15 @@ def _stats(d: np.ndarray, L: float) -> dict:
     return {**vals, **{f"{k}_pct_L": 100.0 * v / L for k, v in vals.items()}}
 
 
-def evaluate(truth: TriMesh, recon: TriMesh, scannable: np.ndarray | None = None) -> dict:
+def evaluate(truth: TriMesh, recon: TriMesh, scannable: np.ndarray | None = None,
+             face_samples: int = 100_000) -> dict:
     """Forward/backward/total accuracy and the distance statistics both ways.
 
     forward: reconstructed vertices to the truth surface; backward: truth vertices to the
-    reconstructed surface. `scannable` (bool per truth vertex) adds backward on the scannable
-    surface only.
+    reconstructed surface. `forward_faces_pct` measures forward on `face_samples` points spread
+    over the reconstruction's faces too (a mesh whose vertices sit on the truth can still have
+    faces that cut across a concavity). `scannable` (bool per truth vertex) adds backward on the
+    scannable surface only.
     """
     L = truth.longest_axis
     tol = ACCURACY_FRACTION * L
@@ -60,6 +78,10 @@ def evaluate(truth: TriMesh, recon: TriMesh, scannable: np.ndarray | None = None
         "n_recon_faces": int(len(recon.faces)),
         "n_truth_vertices": int(len(truth.vertices)),
     }
+    if face_samples and len(recon.faces):
+        fs = point_to_mesh(sample_faces(recon, face_samples), truth)
+        out["forward_faces_pct"] = pct(fs, tol)
+        out["forward_faces"] = _stats(fs, L)
     for f in FSCORE_FRACTIONS:
         p, r = pct(fwd, f * L), pct(bwd, f * L)
         key = f"{100 * f:g}".replace(".", "_")

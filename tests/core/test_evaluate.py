@@ -44,3 +44,19 @@ def test_partial_reconstruction_is_accurate_forward_but_incomplete_backward(icos
     assert res["forward_pct"] == 100.0
     assert 40 < res["backward_pct"] < 70
     assert res["recall_0_5pct"] < res["precision_0_5pct"]
+
+
+def test_face_samples_catch_faces_that_cut_across_a_concavity():
+    """A convex hull has every vertex on the truth (forward 100 % on vertices) but its faces span
+    the hollow: forward measured on face samples says so."""
+    import open3d as o3d
+    bowl = o3d.geometry.TriangleMesh.create_sphere(radius=1.0, resolution=30)
+    v = np.asarray(bowl.vertices)
+    keep = (v[np.asarray(bowl.triangles)][:, :, 2] < 0.2).all(axis=1)  # open hemisphere-ish cup
+    truth = TriMesh(v, np.asarray(bowl.triangles)[keep])
+    hull = TriMesh.from_open3d(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(
+        truth.vertices[np.unique(truth.faces)])).compute_convex_hull()[0])
+    res = evaluate(truth, hull)
+    assert res["forward_pct"] == 100.0
+    assert res["forward_faces_pct"] < 90.0
+
