@@ -24,7 +24,7 @@ from .meshing import build_mesh
 from .progress import Progress
 from .scan_format import SCAN_JSON, Scan, load_scan, write_json_atomic
 from .timing import StageTimer
-from .triangulate import inside_volume, triangulate
+from .triangulate import axial_radial, inside_volume, triangulate
 
 REPORT_FORMAT = "turntable-report"
 REPORT_VERSION = 1
@@ -137,13 +137,10 @@ class LocalGap:
     (radius from the axis x angular step / 2), at least the spacing along a stripe."""
 
     def __init__(self, scan: Scan, along: float, step_rad: float):
-        self.centre, self.axis = scan.turntable.center, scan.turntable.axis
-        self.along, self.step = along, step_rad
+        self.turntable, self.along, self.step = scan.turntable, along, step_rad
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
-        rel = x - self.centre
-        radial = np.linalg.norm(rel - np.outer(rel @ self.axis, self.axis), axis=1)
-        return np.maximum(self.along, 0.5 * radial * self.step)
+        return np.maximum(self.along, 0.5 * axial_radial(x, self.turntable)[1] * self.step)
 
 
 def frame_step_rad(scan: Scan, image_skip: int = 1) -> float:
@@ -160,33 +157,22 @@ def full_turn(scan: Scan) -> bool:
     return abs(scan.frames[-1].angle_deg + step - scan.frames[0].angle_deg - 360.0) < 1e-6
 
 
-def link_distance(c: Cloud, scan: Scan, image_skip: int = 1) -> float:
-    """Distance that links a point to the stripes of the neighbouring frames almost everywhere:
-    twice the gap between stripes at the 95th percentile of the distance from the axis (the gap
-    grows with the radius, so the median gap would cut the outer parts into islands)."""
+def sampling_distances(c: Cloud, scan: Scan, image_skip: int = 1) -> tuple[float, float]:
+    """(scale, link) of a turntable cloud, which is dense along each stripe and sparse between
+    frames, the gap between stripes growing with the distance from the axis:
+
+    - scale: the larger of the spacing along a stripe (nearest neighbour) and the gap between
+      consecutive frames' stripes at the median radius; normals and filters use it (scaled by the
+      nearest-neighbour distance alone, they cut the surface into strips);
+    - link: twice that gap at the 95th percentile radius, which joins a point to the neighbouring
+      stripes almost everywhere (the median gap would cut the outer parts into islands).
+    """
     along = cloudmod.mean_spacing(c.points)
     step = frame_step_rad(scan, image_skip)
     if step == 0 or len(c) == 0:
-        return 2.0 * along
-    rel = c.points - scan.turntable.center
-    radial = np.linalg.norm(rel - np.outer(rel @ scan.turntable.axis, scan.turntable.axis), axis=1)
-    return float(2.0 * max(along, np.percentile(radial, 95) * step))
-
-
-def sampling_scale(c: Cloud, scan: Scan, image_skip: int = 1) -> float:
-    """The cloud's sampling distance: the larger of the spacing along a stripe (nearest neighbour)
-    and the gap between the stripes of consecutive frames (radius from the axis x angular step).
-
-    A turntable cloud is anisotropic: dense along each profile, sparse between frames. Filters and
-    Poisson trimming scaled by the nearest-neighbour distance alone cut the surface into strips.
-    """
-    along = cloudmod.mean_spacing(c.points)
-    if len(scan.frames) < 2 or len(c) == 0:
-        return along
-    step = frame_step_rad(scan, image_skip)
-    rel = c.points - scan.turntable.center
-    radial = np.linalg.norm(rel - np.outer(rel @ scan.turntable.axis, scan.turntable.axis), axis=1)
-    return float(max(along, np.median(radial) * step))
+        return along, 2.0 * along
+    radial = axial_radial(c.points, scan.turntable)[1]
+    return float(max(along, np.median(radial) * step)), float(2.0 * max(along, np.percentile(radial, 95) * step))
 
 
 def clean_cloud(c: Cloud, settings: dict, scale: float, link: float | None = None) -> tuple[Cloud, dict]:
@@ -256,9 +242,8 @@ def reconstruct(source, preset: dict, out_dir=None, truth_path=None, progress_st
             "hits the object, its power, and the threshold", scan_dir)
 
     with timer.stage("filter"):
-        skip = int(settings.get("image_skip", 1))
-        scale = sampling_scale(raw, scan, skip)
-        cloud, counts = clean_cloud(raw, settings, scale, link_distance(raw, scan, skip))
+        scale, link = sampling_distances(raw, scan, int(settings.get("image_skip", 1)))
+        cloud, counts = clean_cloud(raw, settings, scale, link)
     counts = {"detected": builder.points_detected, **counts}
     with timer.stage("normals"):
         normals = cloudmod.oriented_normals(cloud.points, cloud.viewpoints, k=int(settings.get("normal_k", 16)),

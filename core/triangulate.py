@@ -84,9 +84,14 @@ def triangulate(u, v, angle_deg: float, camera: Camera, laser: Laser, turntable:
     return obj, ok, eye
 
 
+def axial_radial(points: np.ndarray, turntable: Turntable) -> tuple[np.ndarray, np.ndarray]:
+    """Height above the turntable surface along the axis, and distance from the axis."""
+    rel = np.asarray(points) - turntable.center
+    h = rel @ turntable.axis
+    return h, np.linalg.norm(rel - np.outer(h, turntable.axis), axis=1)
+
+
 def inside_volume(points: np.ndarray, turntable: Turntable, floor_margin: float) -> np.ndarray:
     """Points above the turntable surface (by floor_margin) and inside its working cylinder."""
-    rel = points - turntable.center
-    h = rel @ turntable.axis
-    radial = np.linalg.norm(rel - np.outer(h, turntable.axis), axis=1)
+    h, radial = axial_radial(points, turntable)
     return (h > floor_margin) & (h < turntable.height) & (radial < turntable.radius)
