@@ -20,7 +20,9 @@ class VIEW3D_PT_turntable_scanner(bpy.types.Panel):
         col.prop(s, "engine")
         col.prop(s, "output_dir")
         col.operator("scanner.create_rig", icon="CAMERA_DATA")
-        col.operator("scanner.scan", icon="RENDER_ANIMATION")
+        row = col.row(align=True)
+        row.operator("scanner.scan", icon="RENDER_ANIMATION")
+        row.operator("scanner.scan", text="Resume", icon="FILE_REFRESH").resume = True
         if s.forward_pct >= 0:
             box = col.box()
             box.label(text=f"Forward {s.forward_pct:.2f} %")

@@ -22,6 +22,10 @@ def _update_show_legend(self, context):
     overlay.set_enabled(self.show_legend)
 
 
+# Blender 5.0 warns about "//" paths unless the property says it supports them (4.2 lacks the option).
+_BLEND_RELATIVE = {"options": {"PATH_SUPPORTS_BLEND_RELATIVE"}} if bpy.app.version >= (5, 0, 0) else {}
+
+
 class ScannerSettings(bpy.types.PropertyGroup):
     preset: EnumProperty(name="Preset", items=_preset_items, description="Rig and pipeline preset")
     frames: IntProperty(name="Frames", default=0, min=0, max=100000,
@@ -32,7 +36,7 @@ class ScannerSettings(bpy.types.PropertyGroup):
                                                ("eevee", "Eevee", "Render with Eevee"),
                                                ("cycles", "Cycles", "Render with Cycles on the CPU")],
                          default="PRESET")
-    output_dir: StringProperty(name="Output", subtype="DIR_PATH", default="//scan_result",
+    output_dir: StringProperty(name="Output", subtype="DIR_PATH", default="//scan_result", **_BLEND_RELATIVE,
                                description="Result directory: scan_00/ frames, cloud, mesh, report")
     last_report: StringProperty(name="Report", subtype="FILE_PATH", default="")
     forward_pct: FloatProperty(name="Forward %", default=-1.0)

@@ -50,6 +50,10 @@ class SCANNER_OT_scan(bpy.types.Operator):
             self.report({"ERROR"}, "Select a mesh object to scan")
             return {"CANCELLED"}
         s = context.scene.turntable_scanner
+        if s.output_dir.startswith("//") and not bpy.data.filepath:
+            self.report({"ERROR"}, f"Output '{s.output_dir}' is relative to the .blend file, which is not saved: "
+                                   "save the file or choose an absolute Output folder")
+            return {"CANCELLED"}
         out = bpy.path.abspath(s.output_dir)
         try:
             job = ScanJob(context.scene, ob, out, s.preset_dict(), resume=self.resume)
