@@ -127,16 +127,13 @@ class ScanJob:
 
     def reconstruct(self, progress_stream=None) -> dict:
         rigmod.set_turntable_angle(0.0)
-        report = pipeline.reconstruct(self.scan_dir, self.preset, out_dir=self.out_dir,
-                                      progress_stream=progress_stream, timer=self.timer, builder=self.builder)
         secs = self.render_seconds[1:] or self.render_seconds  # first frame includes shader compilation
-        report["capture"] = {"frames_rendered": self.rendered, "frames_reused": self.reused,
-                             "first_frame_s": round(self.render_seconds[0], 3) if self.render_seconds else None,
-                             "seconds_per_frame": round(float(np.mean(secs)), 3) if secs else None,
-                             "engine": self.scene.render.engine}
-        from ..core.scan_format import write_json_atomic
-        write_json_atomic(self.out_dir / "report.json", report)
-        return report
+        capture = {"frames_rendered": self.rendered, "frames_reused": self.reused,
+                   "first_frame_s": round(self.render_seconds[0], 3) if self.render_seconds else None,
+                   "seconds_per_frame": round(float(np.mean(secs)), 3) if secs else None,
+                   "engine": self.scene.render.engine}
+        return pipeline.reconstruct(self.scan_dir, self.preset, out_dir=self.out_dir, progress_stream=progress_stream,
+                                    timer=self.timer, builder=self.builder, extra={"capture": capture})
 
 
 @contextmanager

@@ -66,9 +66,8 @@ class CloudBuilder:
         off = self._laser_off.get(frame.index)
         if off is None:
             return None
-        cam = self.scan.camera
         with self.timer.stage("decode"):
-            return read_frame(self.scan.frame_path(off), cam.width, cam.height, self.scan.encoding)
+            return self.load(off)
 
     def add_frame(self, frame, rgb: np.ndarray) -> int:
         background = self.background(frame)
@@ -91,10 +90,14 @@ class CloudBuilder:
         self.frames_done += 1
         return n
 
-    def read_and_add(self, frame) -> int:
+    def load(self, frame) -> np.ndarray:
+        """The frame's pixels from disk (checked against the scan's image size)."""
         cam = self.scan.camera
+        return read_frame(self.scan.frame_path(frame), cam.width, cam.height, self.scan.encoding)
+
+    def read_and_add(self, frame) -> int:
         with self.timer.stage("decode"):
-            rgb = read_frame(self.scan.frame_path(frame), cam.width, cam.height, self.scan.encoding)
+            rgb = self.load(frame)
         return self.add_frame(frame, rgb)
 
     def read_and_add_all(self, frames, progress: Progress | None = None, workers: int = 2) -> None:
@@ -102,11 +105,7 @@ class CloudBuilder:
         (zlib and numpy release the GIL); at most 2 x workers frames are held at once."""
         from collections import deque
         from concurrent.futures import ThreadPoolExecutor
-        cam = self.scan.camera
-
-        def load(f):
-            return read_frame(self.scan.frame_path(f), cam.width, cam.height, self.scan.encoding)
-
+        load = self.load
         pending = deque()
         todo = iter(frames)
         with ThreadPoolExecutor(max_workers=workers) as pool:
@@ -209,12 +208,13 @@ def find_scans(source) -> list[Path]:
 
 def reconstruct(source, preset: dict, out_dir=None, truth_path=None, progress_stream=None,
                 timer: StageTimer | None = None, builder: CloudBuilder | None = None,
-                until: str = "mesh") -> dict:
+                until: str = "mesh", extra: dict | None = None) -> dict:
     """Reconstruct the scan(s) in `source`, write cloud, mesh and report into out_dir; return the report.
 
     `builder` lets the capture side pass a CloudBuilder it already fed in-process while rendering;
     otherwise the frames are read from disk. `until="cloud"` stops after writing the cloud (the
-    2020 report's "images to point clouds only" mode; `mesh_cloud` is the other half).
+    2020 report's "images to point clouds only" mode; `mesh_cloud` is the other half). `extra`
+    adds sections to report.json (the capture side's render statistics).
     """
     settings = preset["reconstruct"]
     timer = timer or StageTimer()
@@ -251,8 +251,8 @@ def reconstruct(source, preset: dict, out_dir=None, truth_path=None, progress_st
     if until == "cloud":
         with timer.stage("write"):
             outputs = _write_clouds(cloud, normals, out_dir)
-        report = _report(scan, scan_dir, out_dir, preset, builder, counts, scale, None, timer,
-                         time.perf_counter() - t_start, outputs)
+        report = {**_report(scan, scan_dir, out_dir, preset, builder, counts, scale, None, timer,
+                            time.perf_counter() - t_start, outputs), **(extra or {})}
         write_json_atomic(out_dir / "report.json", report)
         return report
     with timer.stage("mesh"):
@@ -267,8 +267,8 @@ def reconstruct(source, preset: dict, out_dir=None, truth_path=None, progress_st
         outputs = {**_write_clouds(cloud, normals, out_dir), **write_meshes(mesh, out_dir)}
     reconstruct_s = time.perf_counter() - t_start
     truth_path = resolve_truth(truth_path, out_dir, scan)
-    return finish(mesh, truth_path, _report(scan, scan_dir, out_dir, preset, builder, counts, scale, mesh,
-                                           timer, reconstruct_s, outputs), out_dir, timer)
+    report = _report(scan, scan_dir, out_dir, preset, builder, counts, scale, mesh, timer, reconstruct_s, outputs)
+    return finish(mesh, truth_path, {**report, **(extra or {})}, out_dir, timer)
 
 
 def _write_clouds(cloud: Cloud, normals, out_dir: Path) -> dict:
