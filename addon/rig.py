@@ -232,7 +232,8 @@ def configure_render(scene, preset: dict, w: int, h: int) -> None:
     img.file_format = "TIFF"
     img.color_mode = "RGB"
     img.color_depth = "16"
-    img.tiff_codec = "DEFLATE"
+    # deflate: a third of the disk for clean renders; none: frames read back without decoding
+    img.tiff_codec = "NONE" if cap.get("frame_compression", "deflate") == "none" else "DEFLATE"
     samples = int(cap.get("samples", 4))
     if engine == "eevee":
         ee = scene.eevee

@@ -17,6 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
+from .images import RawFrame, linear_to_srgb
+
 DETECTORS = ("subpixel", "report2020")
 
 
@@ -43,6 +45,40 @@ def stripe_intensity(rgb: np.ndarray, background: np.ndarray | None = None) -> n
     return np.maximum(rgb[..., 0] - 0.5 * (rgb[..., 1] + rgb[..., 2]), 0.0)
 
 
+def stripe_pixels(frame: RawFrame, threshold: float, background: RawFrame | None = None,
+                  row_step: int = 1) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
+    """The pixels whose stripe intensity exceeds threshold: (flat indices, intensities, (h, w)) of
+    the image rows row_step apart, without converting the whole frame.
+
+    The intensity never exceeds the red channel (minus the background's), so a comparison of the
+    stored red values finds every candidate; only those are converted to linear light. The values
+    are exactly stripe_intensity's on the converted frame.
+    """
+    px = frame.pixels[::row_step] if row_step > 1 else frame.pixels
+    h, w = px.shape[:2]
+    # candidates: stored red (minus the background's, for linear frames) above the threshold's
+    # stored value, less a margin for rounding; the exact test follows on the few candidates
+    integer = px.dtype.kind in "ui"
+    limit = frame.stored_value(threshold)
+    limit = int(np.floor(limit)) - 1 if integer else limit * (1 - 1e-6)
+    red = px[..., 0]
+    bpx = None
+    if background is not None:
+        bpx = background.pixels[::row_step] if row_step > 1 else background.pixels
+        if frame.encoding == "linear":
+            red = np.subtract(red, bpx[..., 0], dtype=np.int32 if integer else np.float32)
+    idx = np.flatnonzero(red > limit)
+    if idx.size == 0:
+        return idx, np.zeros(0, np.float32), (h, w)
+    rows, cols = np.divmod(idx, w)
+    rgb = frame.linear(px[rows, cols, :3])
+    if background is not None:
+        rgb = np.clip(rgb - background.linear(bpx[rows, cols, :3]), 0.0, None)
+    val = np.maximum(rgb[:, 0] - 0.5 * (rgb[:, 1] + rgb[:, 2]), 0.0)
+    keep = val > threshold
+    return idx[keep], val[keep], (h, w)
+
+
 def detect_subpixel(intensity: np.ndarray, threshold: float = 0.08, min_width: int = 1,
                     max_width: int = 30, row_step: int = 1, max_jump: float = 3.0,
                     min_support: int = 1) -> StripePoints:
@@ -53,9 +89,17 @@ def detect_subpixel(intensity: np.ndarray, threshold: float = 0.08, min_width: i
     run within `max_jump` px (continuity).
     """
     img = intensity[::row_step] if row_step > 1 else intensity
-    h, w = img.shape
     flat = np.ascontiguousarray(img).ravel()
-    idx = np.flatnonzero(flat > threshold)  # only the few stripe pixels are touched after this
+    idx = np.flatnonzero(flat > threshold)
+    return subpixel_runs(idx, flat[idx], img.shape, threshold, min_width, max_width, row_step, max_jump, min_support)
+
+
+def subpixel_runs(idx: np.ndarray, val: np.ndarray, shape: tuple[int, int], threshold: float,
+                  min_width: int = 1, max_width: int = 30, row_step: int = 1, max_jump: float = 3.0,
+                  min_support: int = 1) -> StripePoints:
+    """detect_subpixel on the above-threshold pixels only: sorted flat indices into an image of
+    `shape` (rows row_step apart) and their intensities."""
+    h, w = shape
     if idx.size == 0:
         return StripePoints.empty()
     row, col = np.divmod(idx, w)
@@ -63,7 +107,7 @@ def detect_subpixel(intensity: np.ndarray, threshold: float = 0.08, min_width: i
     new = np.ones(idx.size, bool)
     new[1:] = (np.diff(idx) != 1) | (np.diff(row) != 0)
     starts = np.flatnonzero(new)
-    val = flat[idx].astype(np.float64)
+    val = np.asarray(val).astype(np.float64)
     wgt = val - threshold
     s0 = np.add.reduceat(wgt, starts)
     s1 = np.add.reduceat(wgt * col, starts)
@@ -97,7 +141,7 @@ def detect_report2020(intensity: np.ndarray, threshold: float = 140.0, window: i
     img = intensity[::row_step] if row_step > 1 else intensity
     if encoding_8bit:
         # their frames were 8-bit display-referred PNGs; reproduce that scale
-        img = np.round(255.0 * _linear_to_srgb(np.clip(img, 0.0, 1.0)))
+        img = np.round(255.0 * linear_to_srgb(np.clip(img, 0.0, 1.0)))
     sigma = max((window - 1) / 4.0, 1e-3)  # window length 5 -> sigma 1, truncated at 2 sigma
     smooth = gaussian_filter1d(img, sigma=sigma, axis=1, truncate=(window - 1) / (2 * sigma), mode="nearest")
     col = np.argmax(smooth, axis=1)
@@ -110,12 +154,22 @@ def detect_report2020(intensity: np.ndarray, threshold: float = 140.0, window: i
                         np.clip(val[keep] / 255.0, 0.0, 1.0))
 
 
-def _linear_to_srgb(x):
-    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
+def detect_frame(frame: RawFrame, settings: dict, background: RawFrame | None = None) -> StripePoints:
+    """Stripe centres of a frame as stored, by the detector a preset names. The sub-pixel detector
+    converts only the pixels above its threshold (a few ms a frame); the report's detector filters
+    whole rows, so it converts the whole frame, as it did."""
+    name = settings.get("detector", "subpixel")
+    if name == "subpixel":
+        step = int(settings.get("pixel_skip", 1))
+        threshold = float(settings.get("threshold", 0.08))
+        idx, val, shape = stripe_pixels(frame, threshold, background, step)
+        return subpixel_runs(idx, val, shape, threshold, min_width=int(settings.get("min_width", 1)),
+                             max_width=int(settings.get("max_width", 30)), row_step=step)
+    return detect(stripe_intensity(frame.linear(), None if background is None else background.linear()), settings)
 
 
 def detect(intensity: np.ndarray, settings: dict) -> StripePoints:
-    """Run the detector a preset names, with its parameters."""
+    """Run the detector a preset names, with its parameters, on an intensity image."""
     name = settings.get("detector", "subpixel")
     step = int(settings.get("pixel_skip", 1))
     if name == "subpixel":

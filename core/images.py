@@ -1,7 +1,13 @@
-"""Reading frames from disk as linear float RGB, with errors that name the frame."""
+"""Reading frames from disk, with errors that name the frame.
+
+`read_raw` returns the stored pixels as they are (uint8/uint16/float, uncompressed TIFFs mapped
+from the file without a copy); `read_frame` converts them to linear float RGB. The stripe
+detector works on the raw pixels and converts only the few above its threshold (core.detect).
+"""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -13,19 +19,45 @@ def srgb_to_linear(x: np.ndarray) -> np.ndarray:
     return np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4)
 
 
-def read_frame(path, width: int | None = None, height: int | None = None, encoding: str = "linear") -> np.ndarray:
-    """Return the frame as float32 (height, width, 3) in [0, 1], linear light.
+def linear_to_srgb(x):
+    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
 
-    16-bit TIFF (what the Blender rig writes, linear) is read with tifffile; PNG and JPEG (real
-    cameras, 8-bit) with imageio. `encoding` says whether stored values are linear or sRGB.
+
+@dataclass(frozen=True)
+class RawFrame:
+    """Stored pixels (height, width, >= 3 channels) and how they map to linear light in [0, 1]:
+    linear = decode(pixels * scale), decode being the identity or the sRGB curve."""
+
+    pixels: np.ndarray
+    scale: float
+    encoding: str = "linear"
+
+    def linear(self, pixels: np.ndarray | None = None) -> np.ndarray:
+        """Linear float32 RGB of these pixels (all of them by default, or a gathered subset)."""
+        p = self.pixels[..., :3] if pixels is None else pixels
+        img = p.astype(np.float32) / np.float32(1.0 / self.scale) if self.scale != 1.0 else p.astype(np.float32)
+        if self.encoding == "srgb":
+            img = srgb_to_linear(img).astype(np.float32)
+        return img
+
+    def stored_value(self, linear: float) -> float:
+        """The stored value of a linear level (the encoding is monotonic, so thresholds map)."""
+        x = float(linear_to_srgb(np.clip(linear, 0.0, 1.0))) if self.encoding == "srgb" else float(linear)
+        return x / self.scale
+
+
+def read_raw(path, width: int | None = None, height: int | None = None, encoding: str = "linear") -> RawFrame:
+    """The frame's stored pixels, checked to be RGB of the scan's size.
+
+    16-bit TIFF (what the Blender rig and the analytic renderer write, linear) is read with
+    tifffile, memory-mapped when uncompressed; PNG and JPEG (real cameras, 8-bit) with imageio.
     """
     path = Path(path)
     if not path.exists():
         raise InputError("frame file is missing", path)
     try:
         if path.suffix.lower() in (".tif", ".tiff"):
-            import tifffile
-            raw = tifffile.imread(path)
+            raw = _read_tiff(path)
         else:
             import imageio.v3 as iio
             raw = iio.imread(path)
@@ -38,12 +70,20 @@ def read_frame(path, width: int | None = None, height: int | None = None, encodi
         raise InputError(f"expected an RGB image, found shape {raw.shape}", path)
     if (width is not None and raw.shape[1] != width) or (height is not None and raw.shape[0] != height):
         raise InputError(f"image is {raw.shape[1]}x{raw.shape[0]}, scan.json says {width}x{height}", path)
-    if raw.dtype == np.uint8:
-        img = raw[..., :3].astype(np.float32) / 255.0
-    elif raw.dtype == np.uint16:
-        img = raw[..., :3].astype(np.float32) / 65535.0
-    else:
-        img = raw[..., :3].astype(np.float32)
-    if encoding == "srgb":
-        img = srgb_to_linear(img).astype(np.float32)
-    return img
+    scale = {np.dtype(np.uint8): 1 / 255.0, np.dtype(np.uint16): 1 / 65535.0}.get(raw.dtype, 1.0)
+    return RawFrame(raw, scale, encoding)
+
+
+def _read_tiff(path: Path) -> np.ndarray:
+    import tifffile
+    with tifffile.TiffFile(path) as tf:
+        page = tf.pages[0]
+        if page.is_memmappable:  # uncompressed and contiguous: map the file, no decode
+            return np.memmap(path, dtype=page.dtype.newbyteorder(tf.byteorder), mode="r",
+                             offset=page.dataoffsets[0], shape=page.shape)
+        return page.asarray()
+
+
+def read_frame(path, width: int | None = None, height: int | None = None, encoding: str = "linear") -> np.ndarray:
+    """Return the frame as float32 (height, width, 3) in [0, 1], linear light."""
+    return read_raw(path, width, height, encoding).linear()

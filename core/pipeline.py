@@ -15,10 +15,10 @@ from pathlib import Path
 import numpy as np
 
 from . import cloud as cloudmod
-from .detect import detect, stripe_intensity
+from .detect import detect_frame
 from .errors import InputError
 from .evaluate import evaluate
-from .images import read_frame
+from .images import RawFrame, read_raw
 from .mesh_io import TriMesh, read_mesh, write_cloud, write_mesh
 from .meshing import build_mesh
 from .progress import Progress
@@ -69,10 +69,14 @@ class CloudBuilder:
         with self.timer.stage("decode"):
             return self.load(off)
 
-    def add_frame(self, frame, rgb: np.ndarray) -> int:
+    def add_frame(self, frame, image: RawFrame | np.ndarray) -> int:
+        """Detect and triangulate one frame: as stored (RawFrame, from disk) or as linear float RGB
+        (in-process, from a renderer)."""
+        if not isinstance(image, RawFrame):
+            image = RawFrame(np.asarray(image), 1.0)
         background = self.background(frame)
         with self.timer.stage("detect"):
-            stripes = detect(stripe_intensity(rgb, background), self.settings)
+            stripes = detect_frame(image, self.settings, background)
         self.points_detected += len(stripes)
         with self.timer.stage("triangulate"):
             n = 0
@@ -90,15 +94,15 @@ class CloudBuilder:
         self.frames_done += 1
         return n
 
-    def load(self, frame) -> np.ndarray:
-        """The frame's pixels from disk (checked against the scan's image size)."""
+    def load(self, frame) -> RawFrame:
+        """The frame's stored pixels from disk (checked against the scan's image size)."""
         cam = self.scan.camera
-        return read_frame(self.scan.frame_path(frame), cam.width, cam.height, self.scan.encoding)
+        return read_raw(self.scan.frame_path(frame), cam.width, cam.height, self.scan.encoding)
 
     def read_and_add(self, frame) -> int:
         with self.timer.stage("decode"):
-            rgb = self.load(frame)
-        return self.add_frame(frame, rgb)
+            image = self.load(frame)
+        return self.add_frame(frame, image)
 
     def read_and_add_all(self, frames, progress: Progress | None = None, workers: int = 2) -> None:
         """Add frames from disk, decoding the next few in threads while this one is detected
@@ -119,8 +123,8 @@ class CloudBuilder:
                 if nxt is not None:
                     pending.append((nxt, pool.submit(load, nxt)))
                 with self.timer.stage("decode"):  # time spent waiting for a decoded frame
-                    rgb = future.result()
-                self.add_frame(frame, rgb)
+                    image = future.result()
+                self.add_frame(frame, image)
                 if progress is not None:
                     progress.step()
 

@@ -24,6 +24,7 @@ SCHEMA = {
         "engine": (str, ("eevee", "cycles", "raycast")),
         "samples": (int, 1, 4096),
         "laser_off": (bool,),
+        "frame_compression": (str, ("deflate", "none")),
     },
     "rig": {
         "focal_mm": (float, 1.0, 1000.0),

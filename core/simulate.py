@@ -26,11 +26,14 @@ def place_on_turntable(mesh: TriMesh) -> tuple[TriMesh, float, float]:
     return TriMesh(v, mesh.faces), float(np.linalg.norm(v[:, :2], axis=1).max()), float(hi[2] - lo[2])
 
 
-def write_frame(path: Path, rgb: np.ndarray) -> None:
-    """16-bit linear TIFF, written atomically (what the Blender rig writes too)."""
+def write_frame(path: Path, rgb: np.ndarray, compression: str = "deflate") -> None:
+    """16-bit linear TIFF, written atomically (what the Blender rig writes too). Uncompressed
+    frames are mapped back from the file without decoding (the analytic renderer's noise leaves
+    deflate little to gain: 1.8x smaller, 30-40 ms a frame to decode)."""
     import tifffile
     tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}.tif")
-    tifffile.imwrite(tmp, np.round(np.clip(rgb, 0, 1) * 65535).astype(np.uint16), compression="zlib")
+    tifffile.imwrite(tmp, np.round(np.clip(rgb, 0, 1) * 65535).astype(np.uint16),
+                     compression="zlib" if compression == "deflate" else None)
     os.replace(tmp, path)
 
 
@@ -67,6 +70,6 @@ def simulate_scan(mesh: TriMesh, out_dir, preset: dict, settings: RaycastSetting
             path = scan.frame_path(fr)
             if not (resume and path.exists()):
                 img, _ = renderer.render(fr.angle_deg, 0, laser_on=on, frame_index=fr.index)
-                write_frame(path, img)
+                write_frame(path, img, preset["capture"].get("frame_compression", "deflate"))
         prog.step()
     return scan

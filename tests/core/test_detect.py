@@ -69,3 +69,43 @@ def test_detect_dispatches_by_name_and_rejects_unknown():
 
 def test_frame_without_laser_gives_no_points():
     assert len(detect_subpixel(np.zeros((10, 10)))) == 0
+
+
+@pytest.mark.parametrize("dtype,encoding", [(np.uint16, "linear"), (np.uint8, "srgb"), (np.float32, "linear")])
+@pytest.mark.parametrize("row_step", [1, 3])
+@pytest.mark.parametrize("with_background", [False, True])
+def test_detection_on_stored_pixels_equals_detection_on_the_converted_frame(dtype, encoding, row_step, with_background):
+    """detect_frame converts only the pixels above threshold; it must find exactly what the
+    detector finds on the whole frame converted to linear light (stripes, noise, a red object)."""
+    from turntable_scanner.core.detect import detect_frame
+    from turntable_scanner.core.images import RawFrame, linear_to_srgb
+    lin = synthetic_stripe_image(100 + 25 * np.sin(np.arange(120) / 30), peak=1.5, noise=0.02, seed=4)
+    bg = np.zeros_like(lin)
+    bg[:, 20:60, 0] = 0.3
+    lin = np.clip(lin + bg, 0, 1)
+
+    def stored(x):
+        x = linear_to_srgb(x) if encoding == "srgb" else x
+        if dtype == np.float32:
+            return RawFrame(x.astype(np.float32), 1.0, encoding)
+        top = np.iinfo(dtype).max
+        return RawFrame(np.round(x * top).astype(dtype), 1.0 / top, encoding)
+
+    frame, back = stored(lin), (stored(bg) if with_background else None)
+    settings = {"detector": "subpixel", "threshold": 0.08, "min_width": 2, "pixel_skip": row_step}
+    fast = detect_frame(frame, settings, back)
+    slow = detect(stripe_intensity(frame.linear(), None if back is None else back.linear()), settings)
+    assert len(fast) > 90 // row_step
+    assert np.array_equal(fast.rows, slow.rows) and np.array_equal(fast.u, slow.u)
+    assert np.array_equal(fast.confidence, slow.confidence)
+
+
+def test_uncompressed_tiff_frames_are_mapped_and_read_like_compressed_ones(tmp_path):
+    from turntable_scanner.core.images import read_frame, read_raw
+    from turntable_scanner.core.simulate import write_frame
+    img = synthetic_stripe_image([50.0] * 30, noise=0.01)
+    write_frame(tmp_path / "a.tif", img, "deflate")
+    write_frame(tmp_path / "b.tif", img, "none")
+    assert isinstance(read_raw(tmp_path / "b.tif").pixels, np.memmap)
+    assert (tmp_path / "b.tif").stat().st_size > (tmp_path / "a.tif").stat().st_size
+    assert np.array_equal(read_frame(tmp_path / "a.tif"), read_frame(tmp_path / "b.tif"))
