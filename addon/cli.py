@@ -78,6 +78,20 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--mesh", required=True, type=Path, help="reconstructed mesh")
     e.add_argument("--json", type=Path, help="also write the numbers to this JSON file")
 
+    b = sub.add_parser("bench", help="time the pipeline on a fixed workload (writes OUT/bench.json and bench.md)")
+    b.add_argument("--out", type=Path, default=Path("out/bench"), help="bench directory (default: out/bench)")
+    b.add_argument("--object", default="suzanne", help="mesh file or 'suzanne' (default)")
+    b.add_argument("--poses", type=int, default=3, help="poses in the workload (default 3)")
+    b.add_argument("--frames", type=int, default=400, help="frames per pose (default 400)")
+    b.add_argument("--resolution", type=int, default=60, metavar="PCT",
+                   help="percentage of the capture preset's 1920x1080 (default 60: 1152x648)")
+    b.add_argument("--presets", nargs="+", default=["default", "report-2020"], help="presets to time")
+    b.add_argument("--eval-size", type=int, nargs=2, default=[200_000, 100_000], metavar=("VERTICES", "FACES"),
+                   help="evaluate timing: mesh vertices and ground-truth faces (default 200000 100000)")
+    b.add_argument("--eevee", action="store_true", help="also time Eevee per frame, setting by setting (minutes)")
+    b.add_argument("--tiny", action="store_true",
+                   help="a tiny workload (2 poses x 24 frames at 10 %%, evaluate 20k/10k) to check the bench works")
+
     sub.add_parser("presets", help="list the presets")
     return p
 
@@ -197,6 +211,8 @@ def run(argv) -> int:
             rows = compare_presets(objects, presets, args.out, capture, progress_stream=sys.stderr, table=args.table)
             print(markdown_table(rows))
             return EXIT_FLAGGED if any(r["passes_report_rule"] is False for r in rows) else EXIT_OK
+        if args.command == "bench":
+            return _bench(args)
         if args.command == "scan":
             preset = _preset(args)
             from .capture import scan_file
@@ -224,6 +240,27 @@ def run(argv) -> int:
         return EXIT_INTERNAL
     parser.error(f"unknown command {args.command}")
     return EXIT_INPUT
+
+
+def _bench(args) -> int:
+    from ..core.bench import markdown, run_bench, workload_spec
+    from .capture import load_trimesh
+    if args.tiny:
+        args.poses, args.frames, args.resolution, args.eval_size = 2, 24, 10, [20_000, 10_000]
+    path, _, up = args.object.partition("@")
+    spec = workload_spec(args.frames, args.poses, args.resolution, object_name=_object_name(path))
+    eevee = None
+    if args.eevee:
+        from ..core.presets import load_preset, with_overrides
+        from .eevee_bench import VARIANTS, eevee_timing
+        preset = with_overrides(load_preset("default"), **{"capture.resolution_percent": args.resolution})
+        eevee = eevee_timing(preset, angles=(0.0, 40.0) if args.tiny else (0.0, 37.0, 74.0),
+                             variants=VARIANTS[:3] if args.tiny else VARIANTS, progress_stream=sys.stderr)
+    bench = run_bench(load_trimesh(path, up or "+Z"), args.out, spec, presets=args.presets,
+                      eval_size=tuple(args.eval_size), progress_stream=sys.stderr, eevee=eevee)
+    print(markdown(bench))
+    print(f"Written {args.out / 'bench.json'}")
+    return EXIT_OK
 
 
 def blender_command(argv) -> int:

@@ -309,10 +309,11 @@ def _report(scan, scan_dir, out_dir, preset, builder, counts, scale, mesh, timer
         "version": REPORT_VERSION,
         "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "object": scan.source.get("object", scan_dir.name),
-        "preset": {"name": preset.get("name"), "reconstruct": settings},
+        "preset": {"name": preset.get("name"), "reconstruct": settings, "capture": preset.get("capture", {}),
+                   "rig": preset.get("rig", {})},
         "scans": [{"dir": str(scan_dir.relative_to(out_dir)) if scan_dir.is_relative_to(out_dir) else str(scan_dir),
                    "frames": len(scan.frames), "frames_used": builder.frames_done,
-                   "image": [scan.camera.width, scan.camera.height], "render": scan.render}],
+                   "image": [scan.camera.width, scan.camera.height], "render": scan.render, "rig": rig_summary(scan)}],
         "points": counts,
         "sampling_scale": scale,
         "mesh": {"vertices": int(len(mesh.vertices)), "faces": int(len(mesh.faces))} if mesh is not None else None,
@@ -322,6 +323,29 @@ def _report(scan, scan_dir, out_dir, preset, builder, counts, scale, mesh, timer
         "outputs": {**outputs, "report_json": "report.json", "report_html": "report.html"},
         "machine": machine_info(),
     }
+
+
+def rig_summary(scan: Scan) -> dict:
+    """The scanner as a person would describe it: camera distance, height and lens; each laser's
+    angle to the camera's view; the turntable's size (scan.json holds the full matrices)."""
+    cam, tt = scan.camera, scan.turntable
+    centre = cam.center - tt.center
+    view = cam.rotation[:, 2]
+    horizontal = float(np.hypot(centre[0], centre[1]))
+    lasers = []
+    for laser in scan.lasers:
+        # angle between the camera's optical axis and the laser sheet (the triangulation angle)
+        angle = float(np.degrees(np.arcsin(min(1.0, abs(float(view @ laser.normal))))))
+        lasers.append({"id": laser.id, "angle_to_view_deg": round(angle, 3), "color": list(laser.color),
+                       "wavelength_nm": laser.wavelength_nm})
+    return {"camera": {"image": [cam.width, cam.height], "focal_px": [round(cam.fx, 3), round(cam.fy, 3)],
+                       "horizontal_fov_deg": round(float(np.degrees(2 * np.arctan(cam.width / (2 * cam.fx)))), 3),
+                       "distance_from_axis": round(horizontal, 6), "height": round(float(centre[2]), 6),
+                       "elevation_deg": round(float(np.degrees(np.arctan2(-view[2], np.hypot(view[0], view[1])))), 3),
+                       "distortion": list(cam.distortion)},
+            "lasers": lasers,
+            "turntable": {"radius": tt.radius, "height": tt.height, "units": scan.units,
+                          "steps_per_turn": len(scan.frames), "laser_off_frames": len(scan.laser_off)}}
 
 
 def mesh_cloud(cloud_path, preset: dict, out_dir, truth_path=None) -> dict:

@@ -93,6 +93,20 @@ def _table(rows) -> str:
     return f"<table>{body}</table>"
 
 
+def _rig_table(rig: dict) -> str:
+    cam, tt = rig["camera"], rig["turntable"]
+    rows = [("camera image (px)", f"{cam['image'][0]} x {cam['image'][1]}"),
+            ("camera focal length (px)", f"{cam['focal_px'][0]:.1f}; horizontal field of view {cam['horizontal_fov_deg']:.1f} deg"),
+            ("camera distance from axis", f"{cam['distance_from_axis']:.4g} {tt['units']}"),
+            ("camera height, elevation", f"{cam['height']:.4g} {tt['units']}, looking down {cam['elevation_deg']:.1f} deg"),
+            ("lens distortion k1 k2 p1 p2 k3", " ".join(f"{d:.3g}" for d in cam["distortion"]))]
+    rows += [(f"laser {la['id']}", f"{la['angle_to_view_deg']:.1f} deg between sheet and camera axis, "
+              f"colour {la['color']}, {la['wavelength_nm']:.0f} nm") for la in rig["lasers"]]
+    rows += [("turntable", f"radius {tt['radius']:.4g} {tt['units']}, height of scan volume {tt['height']:.4g} "
+              f"{tt['units']}, {tt['steps_per_turn']} steps a turn, {tt['laser_off_frames']} laser-off frames")]
+    return _table(rows)
+
+
 def _fmt(v):
     if isinstance(v, float):
         return f"{v:.4g}"
@@ -124,7 +138,14 @@ def render_html(report: dict, figures: list[tuple[str, str]]) -> str:
     parts.append("<h2>Stage timings (s)</h2>" + _table(report["timings_s"].items()))
     parts.append("<h2>Scans</h2>" + _table((s["dir"], f"{s['frames']} frames, {s['image'][0]}x{s['image'][1]}, "
                                             f"render {s['render']}") for s in report["scans"]))
-    parts.append("<h2>Reconstruction settings</h2>" + _table(report["preset"]["reconstruct"].items()))
+    for s in report["scans"]:
+        if s.get("rig"):
+            parts.append(f"<h2>Rig ({html.escape(s['dir'])})</h2>" + _rig_table(s["rig"]))
+    parts.append(f"<h2>Preset {html.escape(str(report['preset']['name']))}: reconstruction settings</h2>"
+                 + _table(report["preset"]["reconstruct"].items()))
+    for section in ("capture", "rig"):
+        if report["preset"].get(section):
+            parts.append(f"<h2>Preset: {section} settings</h2>" + _table(report["preset"][section].items()))
     parts.append("<h2>Machine</h2>" + _table(report["machine"].items()))
     style = ("body{font-family:sans-serif;max-width:1100px;margin:2em auto}table{border-collapse:collapse}"
              "th,td{border:1px solid #ccc;padding:2px 8px;text-align:left}img{max-width:100%}")

@@ -1,0 +1,206 @@
+"""The benchmark (`bench` command, `make bench`): a fixed workload, timed stage by stage.
+
+Workload: one object scanned by the analytic renderer in several poses (3 x 400 frames at
+1152x648 by default), written once as uncompressed 16-bit TIFF under out/bench/workload and
+reused while its description (workload.json) is unchanged. Each preset reconstructs it in a
+fresh process (so peak memory is that preset's own), from the frames on disk, and its
+report.json gives the per-stage times. Also timed: the in-process cost of a frame (what the
+capture side pays per rendered frame: detection and triangulation of a frame already in memory),
+and `evaluate` on a 200k-vertex mesh against a 100k-face ground truth.
+
+Benchmarks measure; they never fail on a time. CI runs a tiny workload to prove this works.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .mesh_io import TriMesh
+from .scan_format import write_json_atomic
+
+BENCH_FORMAT, BENCH_VERSION = "turntable-bench", 1
+STAGES = ("decode", "detect", "triangulate", "filter", "normals", "register", "mesh", "evaluate")
+
+
+def workload_spec(frames: int = 400, poses: int = 3, resolution_percent: int = 60, capture_preset: str = "default",
+                  object_name: str = "suzanne", seed: int = 0) -> dict:
+    return {"object": object_name, "poses": int(poses), "frames": int(frames), "capture_preset": capture_preset,
+            "resolution_percent": int(resolution_percent), "seed": int(seed), "frame_format": "TIFF 16-bit, uncompressed",
+            "renderer": "raycast (core.raycast_render), noise 2/255"}
+
+
+def make_workload(mesh: TriMesh, out_dir, spec: dict, progress_stream=None) -> tuple[Path, dict]:
+    """Render the workload into out_dir/workload unless the one there has the same description."""
+    from .presets import load_preset, with_overrides
+    from .raycast_render import RaycastSettings
+    from .simulate import image_size, simulate_poses
+    wdir = Path(out_dir) / "workload"
+    marker = wdir / "workload.json"
+    capture = with_overrides(load_preset(spec["capture_preset"]), **{
+        "capture.frames": spec["frames"], "capture.resolution_percent": spec["resolution_percent"],
+        "capture.engine": "raycast", "capture.frame_compression": "none"})
+    w, h = image_size(capture)
+    info = {**spec, "image": [w, h]}
+    if marker.exists() and json.loads(marker.read_text()).get("spec") == info:
+        return wdir, {**info, "generated_s": json.loads(marker.read_text()).get("generated_s"), "reused": True}
+    if wdir.exists():
+        import shutil
+        shutil.rmtree(wdir)
+    t0 = time.perf_counter()
+    simulate_poses(mesh, wdir, capture, spec=str(spec["poses"]), seed=spec["seed"],
+                   settings=RaycastSettings(noise=2 / 255, seed=spec["seed"]), progress_stream=progress_stream,
+                   object_name=spec["object"])
+    generated = round(time.perf_counter() - t0, 1)
+    write_json_atomic(marker, {"spec": info, "generated_s": generated})
+    return wdir, {**info, "generated_s": generated, "reused": False}
+
+
+def run_preset(workload: Path, preset: str, out_dir: Path) -> dict:
+    """Reconstruct the workload with a preset in a fresh process; its report and peak memory."""
+    out_dir = Path(out_dir)
+    res = out_dir / "child.json"
+    cmd = [sys.executable, "-m", "turntable_scanner.core.bench", str(workload), preset, str(out_dir), str(res)]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"bench: reconstructing with '{preset}' failed:\n{proc.stderr[-3000:]}")
+    return json.loads(res.read_text())
+
+
+def _child(workload: str, preset: str, out_dir: str, result: str) -> None:
+    from .pipeline import reconstruct
+    from .presets import load_preset
+    t0 = time.perf_counter()
+    report = reconstruct(workload, load_preset(preset), out_dir=out_dir, truth_path=Path(workload) / "truth.ply")
+    wall = time.perf_counter() - t0
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # kilobytes on Linux
+    write_json_atomic(Path(result), {"report": report, "wall_s": round(wall, 3), "peak_memory_mb": round(peak_mb, 1)})
+
+
+def in_process_frame_cost(workload: Path, preset: dict, frames: int = 60) -> dict:
+    """Seconds per frame of CloudBuilder.add_frame on frames already in memory as linear float RGB
+    (what a renderer hands over): detection, triangulation and bookkeeping, no decoding."""
+    from .pipeline import CloudBuilder, find_scans
+    from .scan_format import load_scan
+    scan = load_scan(find_scans(workload)[0])
+    builder = CloudBuilder(scan, preset["reconstruct"])
+    picked = scan.frames[:: max(1, len(scan.frames) // frames)][:frames]
+    times = []
+    for f in picked:
+        rgb = builder.load(f).linear()
+        t0 = time.perf_counter()
+        builder.add_frame(f, rgb)
+        times.append(time.perf_counter() - t0)
+    t = np.array(times) * 1e3
+    return {"frames": len(t), "mean_ms": round(float(t.mean()), 2), "p95_ms": round(float(np.percentile(t, 95)), 2),
+            "max_ms": round(float(t.max()), 2)}
+
+
+def evaluate_timing(vertices: int = 200_000, faces: int = 100_000, repeats: int = 3) -> dict:
+    """`evaluate` of a mesh of about `vertices` vertices (a bumpy sphere) against a ground truth of
+    about `faces` faces (a sphere); the best of `repeats` runs."""
+    import open3d as o3d
+    from .evaluate import evaluate
+
+    def sphere(n_faces):
+        r = max(4, int(round(np.sqrt(n_faces / 2.0))))
+        return TriMesh.from_open3d(o3d.geometry.TriangleMesh.create_sphere(radius=0.1, resolution=r))
+
+    truth = sphere(faces)
+    rec = sphere(2 * vertices)  # a UV sphere has about half as many vertices as faces
+    d = np.linalg.norm(rec.vertices, axis=1, keepdims=True)
+    bump = 1 + 0.002 * np.sin(40 * rec.vertices[:, :1] / 0.1) * np.cos(30 * rec.vertices[:, 1:2] / 0.1)
+    rec = TriMesh(rec.vertices / np.maximum(d, 1e-12) * 0.1 * bump, rec.faces)
+    best, acc = float("inf"), None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        acc = evaluate(truth, rec)
+        best = min(best, time.perf_counter() - t0)
+    return {"truth_faces": int(len(truth.faces)), "mesh_vertices": int(len(rec.vertices)), "seconds": round(best, 3),
+            "forward_pct": round(acc["forward_pct"], 2)}
+
+
+def summarise(name: str, child: dict) -> dict:
+    rep = child["report"]
+    t = rep["timings_s"]
+    frames = sum(s.get("frames_used", 0) for s in rep["scans"])
+    total = t["reconstruct_total"]
+    acc = rep.get("accuracy") or {}
+    return {"preset": name, "reconstruct_s": total, "frames": frames,
+            "frames_per_s": round(frames / total, 1) if total else None,
+            "stages_s": {s: t.get(s, 0.0) for s in STAGES}, "all_stages_s": t,
+            "peak_memory_mb": child["peak_memory_mb"], "process_wall_s": child["wall_s"],
+            "forward_pct": acc.get("forward_pct"), "backward_pct": acc.get("backward_pct"),
+            "max_forward_pct_L": (acc.get("forward") or {}).get("max_pct_L")}
+
+
+def run_bench(mesh: TriMesh, out_dir, spec: dict, presets=("default", "report-2020"), eval_size=(200_000, 100_000),
+              progress_stream=None, eevee: dict | None = None) -> dict:
+    """The whole benchmark; writes out_dir/bench.json and returns it."""
+    from .pipeline import machine_info
+    from .presets import load_preset
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    say = (lambda m: print(m, file=progress_stream, flush=True)) if progress_stream else (lambda m: None)
+    workload, winfo = make_workload(mesh, out_dir, spec, progress_stream)
+    say(f"bench: workload {winfo['poses']} poses x {winfo['frames']} frames at {winfo['image'][0]}x{winfo['image'][1]}"
+        f" ({'reused' if winfo['reused'] else 'rendered'})")
+    results = []
+    for name in presets:
+        say(f"bench: reconstructing with {name} ...")
+        results.append(summarise(name, run_preset(workload, name, out_dir / name)))
+        say(f"bench: {name}: {results[-1]['reconstruct_s']:.2f} s")
+    say("bench: in-process frame cost ...")
+    frame_cost = in_process_frame_cost(workload, load_preset(presets[0]))
+    say("bench: evaluate timing ...")
+    ev = evaluate_timing(*eval_size)
+    by = {r["preset"]: r for r in results}
+    ratio = None
+    if "default" in by and "report-2020" in by and by["default"]["reconstruct_s"]:
+        ratio = round(by["report-2020"]["reconstruct_s"] / by["default"]["reconstruct_s"], 2)
+    bench = {"format": BENCH_FORMAT, "version": BENCH_VERSION, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+             "machine": {**machine_info(), "threads_used": os.cpu_count()}, "workload": winfo, "presets": results,
+             "ratio_report2020_over_default": ratio, "in_process_frame": frame_cost, "evaluate": ev,
+             "eevee": eevee}
+    write_json_atomic(out_dir / "bench.json", bench)
+    (out_dir / "bench.md").write_text(markdown(bench))
+    return bench
+
+
+def markdown(bench: dict) -> str:
+    w, m = bench["workload"], bench["machine"]
+    lines = [f"Machine: {m['cpu']}, {m['cores']} cores. Workload: {w['object']}, {w['poses']} poses x {w['frames']} "
+             f"frames at {w['image'][0]}x{w['image'][1]} ({w['frame_format']}).", "",
+             "| preset | total s | frames/s | " + " | ".join(STAGES) + " | peak MB | forward % | backward % |",
+             "|---|---|---|" + "---|" * len(STAGES) + "---|---|---|"]
+    for r in bench["presets"]:
+        lines.append(f"| {r['preset']} | {r['reconstruct_s']:.2f} | {r['frames_per_s']} | "
+                     + " | ".join(f"{r['stages_s'][s]:.2f}" for s in STAGES)
+                     + f" | {r['peak_memory_mb']:.0f} | {_num(r['forward_pct'])} | {_num(r['backward_pct'])} |")
+    f, e = bench["in_process_frame"], bench["evaluate"]
+    lines += ["", f"report-2020 / default: {bench['ratio_report2020_over_default']}x",
+              f"In-process cost per frame (detect + triangulate, frame in memory): mean {f['mean_ms']} ms, "
+              f"p95 {f['p95_ms']} ms over {f['frames']} frames",
+              f"evaluate: {e['mesh_vertices']} vertices vs {e['truth_faces']} faces in {e['seconds']} s"]
+    if bench.get("eevee"):
+        lines += ["", "Eevee seconds per frame at {}x{} (first frame excluded):".format(*bench["eevee"]["image"]), "",
+                  "| settings | s/frame | stripe vs reference (px RMS) | changes |", "|---|---|---|---|"]
+        for v in bench["eevee"]["variants"]:
+            lines.append(f"| {v['name']} | {v['seconds_per_frame']:.2f} | {_num(v.get('stripe_rms_px'), 3)} | "
+                         f"{v['description']} |")
+    return "\n".join(lines) + "\n"
+
+
+def _num(x, digits=2):
+    return "-" if x is None else f"{x:.{digits}f}"
+
+
+if __name__ == "__main__":
+    _child(*sys.argv[1:5])
