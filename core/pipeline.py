@@ -56,6 +56,8 @@ class CloudBuilder:
         tt = scan.turntable
         self.floor = float(settings.get("floor_margin_pct", 0.5)) / 100.0 * max(2 * tt.radius, tt.height)
         self._parts: list[tuple] = []
+        self._pending: list[tuple] = []  # (frame, stripe points) detected, not yet triangulated
+        self._pending_points = 0
         self.frames_done = 0
         self.points_detected = 0
         self._laser_off = {f.index: f for f in scan.laser_off}
@@ -70,29 +72,44 @@ class CloudBuilder:
             return self.load(off)
 
     def add_frame(self, frame, image: RawFrame | np.ndarray) -> int:
-        """Detect and triangulate one frame: as stored (RawFrame, from disk) or as linear float RGB
-        (in-process, from a renderer)."""
+        """Detect the stripe in one frame: as stored (RawFrame, from disk) or as linear float RGB
+        (in-process, from a renderer). Only the stripe points are kept; they are triangulated in
+        batches (one vectorised pass over many frames). Returns the number of stripe points."""
         if not isinstance(image, RawFrame):
             image = RawFrame(np.asarray(image), 1.0)
         background = self.background(frame)
         with self.timer.stage("detect"):
             stripes = detect_frame(image, self.settings, background)
         self.points_detected += len(stripes)
-        with self.timer.stage("triangulate"):
-            n = 0
-            if len(stripes):
-                laser = self.scan.laser(frame.laser_id)
-                v = stripes.rows + 0.5
-                pts, ok, eye = triangulate(stripes.u, v, frame.angle_deg, self.scan.camera, laser, self.scan.turntable)
-                inside = inside_volume(pts, self.scan.turntable, self.floor)
-                pts = pts[inside]
-                n = len(pts)
-                if n:
-                    self._parts.append((pts, np.repeat(eye[None], n, 0), stripes.confidence[ok][inside],
-                                        np.full(n, laser.id, np.int16), np.full(n, frame.index, np.int32),
-                                        stripes.rows[ok][inside].astype(np.int32)))
+        if len(stripes):
+            self._pending.append((frame, stripes))
+            self._pending_points += len(stripes)
+            if self._pending_points >= self.BATCH_POINTS:
+                self._triangulate_pending()
         self.frames_done += 1
-        return n
+        return len(stripes)
+
+    BATCH_POINTS = 100_000
+
+    def _triangulate_pending(self) -> None:
+        if not self._pending:
+            return
+        with self.timer.stage("triangulate"):
+            for laser_id in sorted({f.laser_id for f, _ in self._pending}):
+                part = [(f, s) for f, s in self._pending if f.laser_id == laser_id]
+                laser = self.scan.laser(laser_id)
+                rows = np.concatenate([s.rows for _, s in part])
+                u = np.concatenate([s.u for _, s in part])
+                conf = np.concatenate([s.confidence for _, s in part])
+                index = np.concatenate([np.full(len(s), f.index, np.int32) for f, s in part])
+                angle = np.concatenate([np.full(len(s), f.angle_deg) for f, s in part])
+                pts, ok, eye = triangulate(u, rows + 0.5, angle, self.scan.camera, laser, self.scan.turntable)
+                inside = inside_volume(pts, self.scan.turntable, self.floor)
+                n = int(inside.sum())
+                if n:
+                    self._parts.append((pts[inside], eye[inside], conf[ok][inside], np.full(n, laser.id, np.int16),
+                                        index[ok][inside], rows[ok][inside].astype(np.int32)))
+        self._pending, self._pending_points = [], 0
 
     def load(self, frame) -> RawFrame:
         """The frame's stored pixels from disk (checked against the scan's image size)."""
@@ -129,6 +146,7 @@ class CloudBuilder:
                     progress.step()
 
     def cloud(self) -> Cloud:
+        self._triangulate_pending()
         if not self._parts:
             return Cloud()
         cols = list(zip(*self._parts))

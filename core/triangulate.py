@@ -66,21 +66,27 @@ def rotation_about_axis(angle_deg: float, axis: np.ndarray) -> np.ndarray:
     return np.eye(3) + np.sin(a) * kx + (1 - np.cos(a)) * (kx @ kx)
 
 
-def to_object_frame(points: np.ndarray, angle_deg: float, turntable: Turntable) -> np.ndarray:
-    """Undo the turntable's rotation at angle_deg: table-frame points -> object frame (angle 0)."""
-    rot = rotation_about_axis(-angle_deg, turntable.axis)
-    return (points - turntable.center) @ rot.T + turntable.center
+def to_object_frame(points: np.ndarray, angle_deg, turntable: Turntable) -> np.ndarray:
+    """Undo the turntable's rotation: table-frame points seen at angle_deg (one angle, or one per
+    point) -> object frame (angle 0). Rodrigues' formula, vectorised over the points."""
+    k = np.asarray(turntable.axis, float) / np.linalg.norm(turntable.axis)
+    a = -np.radians(np.asarray(angle_deg, float))[..., None]
+    p = np.asarray(points, float) - turntable.center
+    cos, sin = np.cos(a), np.sin(a)
+    return p * cos + np.cross(k, p) * sin + np.outer(p @ k, k) * (1 - cos) + turntable.center
 
 
-def triangulate(u, v, angle_deg: float, camera: Camera, laser: Laser, turntable: Turntable):
-    """Object-frame points for stripe pixels seen at one turntable angle, and the camera position
-    in the object frame (each point's viewpoint, used to orient normals).
+def triangulate(u, v, angle_deg, camera: Camera, laser: Laser, turntable: Turntable):
+    """Object-frame points for stripe pixels seen at turntable angle_deg (one angle, or one per
+    pixel), which rays met the laser plane in front of the camera, and the camera position in the
+    object frame for each point (its viewpoint, used to orient normals).
     """
     dirs = pixel_rays(u, v, camera)
     pts, t = intersect_plane(camera.center, dirs, laser)
     ok = np.isfinite(t) & (t > 0)
-    obj = to_object_frame(pts[ok], angle_deg, turntable)
-    eye = to_object_frame(camera.center[None, :], angle_deg, turntable)[0]
+    angle = np.broadcast_to(np.asarray(angle_deg, float), ok.shape)[ok]
+    obj = to_object_frame(pts[ok], angle, turntable)
+    eye = to_object_frame(np.broadcast_to(camera.center, (len(angle), 3)), angle, turntable)
     return obj, ok, eye
 
 
