@@ -1,45 +1,195 @@
-"""The Scanner tab in the 3D view sidebar."""
+"""The Scanner tab in the 3D view sidebar: presets and output on top; Rig, Scan, Reconstruct,
+Results and Teaching panels below."""
 
 from __future__ import annotations
 
 import bpy
 
 
-class VIEW3D_PT_turntable_scanner(bpy.types.Panel):
-    bl_label = "Turntable Scanner"
+def _rig_numbers():
+    """Turntable diameter and camera distance of the rig in the scene (None without a rig)."""
+    from .rig import CAMERA, TURNTABLE, rig_target
+    if rig_target() is None:
+        return None
+    disc = bpy.data.objects.get(TURNTABLE + " Disc")
+    cam = bpy.data.objects.get(CAMERA)
+    target = rig_target()
+    d = (cam.matrix_world.translation - target.matrix_world.translation).length if cam else 0.0
+    return (2.0 * disc.scale.x if disc else 0.0), d
+
+
+class _Base:
     bl_space_type = "VIEW_3D"
     bl_region_type = "UI"
     bl_category = "Scanner"
 
+
+class VIEW3D_PT_turntable_scanner(_Base, bpy.types.Panel):
+    bl_label = "Turntable Scanner"
+
     def draw(self, context):
         s = context.scene.turntable_scanner
         col = self.layout.column()
-        col.prop(s, "preset")
-        col.prop(s, "frames")
-        col.prop(s, "resolution_percent")
-        col.prop(s, "engine")
+        row = col.row(align=True)
+        row.prop(s, "preset", text="Preset")
+        row.menu("SCANNER_MT_presets", text="", icon="PRESET")
+        row.operator("scanner.save_preset", text="", icon="ADD")
         col.prop(s, "output_dir")
         col.operator("scanner.create_rig", icon="CAMERA_DATA")
-        row = col.row(align=True)
+
+
+class VIEW3D_PT_turntable_scanner_rig(_Base, bpy.types.Panel):
+    bl_label = "Rig"
+    bl_parent_id = "VIEW3D_PT_turntable_scanner"
+
+    def draw(self, context):
+        s = context.scene.turntable_scanner
+        lay = self.layout
+        lay.use_property_split = True
+        box = lay.box()
+        box.label(text="Turntable", icon="MESH_CYLINDER")
+        box.prop(s, "turntable_margin", text="Diameter (x object)")
+        box.prop(s, "frames")
+        box = lay.box()
+        box.label(text="Laser", icon="LIGHT_SPOT")
+        box.prop(s, "laser_angle_deg", text="Position (deg)")
+        box.prop(s, "stripe_width_px", text="Line Width (px)")
+        box.prop(s, "laser_irradiance")
+        box.prop(s, "laser_color")
+        box = lay.box()
+        box.label(text="Camera", icon="CAMERA_DATA")
+        row = box.row(align=True)
+        row.prop(s, "resolution_x", text="X")
+        row.prop(s, "resolution_y", text="Y")
+        box.prop(s, "resolution_percent")
+        box.prop(s, "focal_mm")
+        box.prop(s, "camera_margin", text="Distance (x fit)")
+        box.prop(s, "camera_elevation_deg", text="Elevation (deg)")
+        numbers = _rig_numbers()
+        if numbers is None:
+            lay.label(text="No rig yet: select a mesh, Create Rig", icon="INFO")
+        else:
+            lay.label(text=f"Turntable {numbers[0]:.3g}, camera at {numbers[1]:.3g} (scene units)", icon="INFO")
+
+
+class VIEW3D_PT_turntable_scanner_scan(_Base, bpy.types.Panel):
+    bl_label = "Scan"
+    bl_parent_id = "VIEW3D_PT_turntable_scanner"
+
+    def draw(self, context):
+        s = context.scene.turntable_scanner
+        lay = self.layout
+        col = lay.column()
+        col.use_property_split = True
+        col.prop(s, "engine")
+        col.prop(s, "samples")
+        col.prop(s, "frames", text="Frames")
+        col.prop(s, "poses")
+        col.prop(s, "laser_off")
+        col.prop(s, "live_preview")
+        row = lay.row(align=True)
+        row.enabled = not s.scan_running
         row.operator("scanner.scan", icon="RENDER_ANIMATION")
         row.operator("scanner.scan", text="Resume", icon="FILE_REFRESH").resume = True
+        if s.scan_running or s.scan_status:
+            lay.progress(factor=s.scan_progress, type="BAR", text=s.scan_status or "")
+            if s.scan_running:
+                lay.label(text="Esc stops; the frames so far are kept", icon="CANCEL")
+
+
+class VIEW3D_PT_turntable_scanner_reconstruct(_Base, bpy.types.Panel):
+    bl_label = "Reconstruct"
+    bl_parent_id = "VIEW3D_PT_turntable_scanner"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        s = context.scene.turntable_scanner
+        lay = self.layout
+        lay.use_property_split = True
+        box = lay.box()
+        box.label(text="Detector", icon="IPO_EASE_IN_OUT")
+        box.prop(s, "detector")
+        box.prop(s, "threshold")
+        if s.detector == "report2020":
+            box.prop(s, "window")
+        else:
+            row = box.row(align=True)
+            row.prop(s, "min_width", text="Width")
+            row.prop(s, "max_width", text="")
+        row = box.row(align=True)
+        row.prop(s, "pixel_skip", text="Skip Rows")
+        row.prop(s, "image_skip", text="Frames")
+        box = lay.box()
+        box.label(text="Clean-up", icon="BRUSH_DATA")
+        box.prop(s, "outlier_k")
+        box.prop(s, "outlier_std")
+        box.prop(s, "cluster_min_fraction")
+        box = lay.box()
+        box.label(text="Mesher", icon="MESH_ICOSPHERE")
+        box.prop(s, "mesher")
+        if s.mesher == "poisson":
+            box.prop(s, "poisson_depth")
+            box.prop(s, "poisson_trim")
+        elif s.mesher == "alpha":
+            box.prop(s, "alpha")
+        elif s.mesher == "grid":
+            box.prop(s, "grid_max_edge")
+        elif s.mesher == "delaunay":
+            box.prop(s, "delaunay_alpha")
+        row = lay.row(align=True)
+        row.operator("scanner.reconstruct", icon="MOD_REMESH")
+        row.operator("scanner.evaluate", icon="DRIVER_DISTANCE")
+
+
+class VIEW3D_PT_turntable_scanner_results(_Base, bpy.types.Panel):
+    bl_label = "Results"
+    bl_parent_id = "VIEW3D_PT_turntable_scanner"
+
+    def draw(self, context):
+        s = context.scene.turntable_scanner
+        lay = self.layout
         if s.forward_pct >= 0:
-            box = col.box()
-            box.label(text=f"Forward {s.forward_pct:.2f} %")
-            box.label(text=f"Backward {s.backward_pct:.2f} %")
-            box.label(text=f"Total {s.total_pct:.2f} %")
-            box.label(text=s.last_report)
-        res = col.box()
-        res.label(text="Results", icon="MOD_MASK")
-        res.prop(s, "result_layout", text="")
-        op = res.operator("scanner.import_result", icon="IMPORT")
+            box = lay.box()
+            grid = box.grid_flow(columns=2, even_columns=True)
+            for label, value in (("Forward", s.forward_pct), ("Backward", s.backward_pct),
+                                 ("Total", s.total_pct), ("F-score 0.5 %", s.fscore_pct),
+                                 ("Max fwd % of L", s.max_forward_pct_L)):
+                grid.label(text=label)
+                grid.label(text=f"{value:.2f}" if value >= 0 else "-")
+        else:
+            lay.label(text="No result yet: Scan, or Import Result", icon="INFO")
+        lay.prop(s, "result_layout", text="")
+        op = lay.operator("scanner.import_result", icon="IMPORT")
         op.layout = s.result_layout
-        row = res.row(align=True)
+        row = lay.row(align=True)
         row.prop(s, "truth_display", expand=True)
-        row = res.row(align=True)
+        row = lay.row(align=True)
         row.operator("scanner.toggle_truth", icon="HIDE_OFF")
         row.operator("scanner.toggle_legend", icon="COLOR", depress=s.show_legend)
-        res.operator("scanner.open_report", icon="URL")
+        lay.operator("scanner.open_report", icon="URL")
 
 
-CLASSES = (VIEW3D_PT_turntable_scanner,)
+class VIEW3D_PT_turntable_scanner_teaching(_Base, bpy.types.Panel):
+    bl_label = "Teaching View"
+    bl_parent_id = "VIEW3D_PT_turntable_scanner"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        s = context.scene.turntable_scanner
+        lay = self.layout
+        row = lay.row(align=True)
+        row.operator("scanner.teach_frame", text="", icon="TRIA_LEFT").step = -1
+        row.prop(s, "teach_frame")
+        row.operator("scanner.teach_frame", text="", icon="TRIA_RIGHT").step = 1
+        row = lay.row(align=True)
+        row.prop(s, "teach_rays")
+        row.prop(s, "teach_live", text="", icon="UV_SYNC_SELECT")
+        row = lay.row(align=True)
+        row.operator("scanner.teach_frame", icon="VIEWZOOM").step = 0
+        row.operator("scanner.teach_clear", icon="X")
+        lay.label(text="Image, stripe pixels (green), rays, points")
+
+
+CLASSES = (VIEW3D_PT_turntable_scanner, VIEW3D_PT_turntable_scanner_rig, VIEW3D_PT_turntable_scanner_scan,
+           VIEW3D_PT_turntable_scanner_reconstruct, VIEW3D_PT_turntable_scanner_results,
+           VIEW3D_PT_turntable_scanner_teaching)

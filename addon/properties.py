@@ -1,15 +1,85 @@
-"""Scanner settings: one PropertyGroup on the Scene (`scene.turntable_scanner`)."""
+"""Scanner settings: one PropertyGroup on the Scene (`scene.turntable_scanner`).
+
+Every preset value the panels show is a property here, tied to its preset key by FIELDS. Loading a
+preset sets the properties (`apply_preset`); a scan runs the preset the properties make
+(`preset_dict`). Editing a rig or capture setting re-applies the settings to the rig in the scene.
+"""
 
 from __future__ import annotations
 
+from contextlib import contextmanager
+
 import bpy
-from bpy.props import EnumProperty, FloatProperty, IntProperty, StringProperty
-from bpy.props import BoolProperty
+from bpy.props import (BoolProperty, EnumProperty, FloatProperty, FloatVectorProperty, IntProperty,
+                       StringProperty)
+
+from ..core.presets import load_preset
+
+_DEFAULT = load_preset("default")  # property defaults: the default preset, else the core's own default
+
+
+def _d(section: str, key: str, fallback):
+    return _DEFAULT[section].get(key, fallback)
+
+
+# property name -> preset key (section.key)
+FIELDS = {
+    "frames": "capture.frames", "resolution_x": "capture.resolution_x", "resolution_y": "capture.resolution_y",
+    "resolution_percent": "capture.resolution_percent", "engine": "capture.engine", "samples": "capture.samples",
+    "laser_off": "capture.laser_off", "poses": "capture.poses",
+    "focal_mm": "rig.focal_mm", "sensor_mm": "rig.sensor_mm", "laser_angle_deg": "rig.laser_angle_deg",
+    "camera_elevation_deg": "rig.camera_elevation_deg", "camera_margin": "rig.margin",
+    "stripe_width_px": "rig.stripe_width_px", "laser_irradiance": "rig.laser_irradiance",
+    "laser_color": "rig.laser_color", "ambient": "rig.ambient", "albedo": "rig.albedo",
+    "turntable_margin": "rig.turntable_margin",
+    "detector": "reconstruct.detector", "threshold": "reconstruct.threshold", "window": "reconstruct.window",
+    "min_width": "reconstruct.min_width", "max_width": "reconstruct.max_width",
+    "pixel_skip": "reconstruct.pixel_skip", "image_skip": "reconstruct.image_skip",
+    "floor_margin_pct": "reconstruct.floor_margin_pct", "outlier_k": "reconstruct.outlier_k",
+    "outlier_std": "reconstruct.outlier_std", "statistical_k": "reconstruct.statistical_k",
+    "cluster_min_fraction": "reconstruct.cluster_min_fraction", "normal_k": "reconstruct.normal_k",
+    "mesher": "reconstruct.mesher", "poisson_depth": "reconstruct.poisson_depth",
+    "poisson_trim": "reconstruct.poisson_trim", "alpha": "reconstruct.alpha",
+    "grid_max_edge": "reconstruct.grid_max_edge", "delaunay_alpha": "reconstruct.delaunay_alpha",
+}
+RIG_SECTIONS = ("capture", "rig")  # editing these updates the rig in the scene
+
+_applying = []  # non-empty while a preset is being applied (one rig update at the end, not one per field)
+
+
+@contextmanager
+def _batch():
+    _applying.append(True)
+    try:
+        yield
+    finally:
+        _applying.pop()
+
+
+def _update_rig(self, context):
+    if _applying:
+        return
+    from ..core.errors import InputError
+    from .rig import update_rig
+    try:
+        update_rig(context.scene, self.preset_dict())
+    except InputError as exc:  # a setting the rig cannot take: leave the rig as it was
+        print(f"turntable_scanner: rig not updated: {exc}")
+
+
+_PRESET_ITEMS: list = []  # Blender needs Python to keep dynamic enum strings alive
 
 
 def _preset_items(self, context):
-    from ..core.presets import available
-    return [(n, n, f"Preset presets/{n}.json") for n in available()]
+    from .user_presets import preset_choices
+    _PRESET_ITEMS[:] = [(ident, label, desc) for ident, label, desc in preset_choices()]
+    return _PRESET_ITEMS
+
+
+def _update_preset(self, context):
+    from .user_presets import preset_path
+    apply_preset(self, load_preset(preset_path(self.preset)))
+    _update_rig(self, context)
 
 
 def _update_truth_display(self, context):
@@ -22,26 +92,128 @@ def _update_show_legend(self, context):
     overlay.set_enabled(self.show_legend)
 
 
+def _update_teach_frame(self, context):
+    if _applying or not self.teach_live:
+        return
+    from ..core.errors import InputError
+    from .teaching import show_frame
+    try:
+        show_frame(context.scene, self.teach_frame)
+    except (InputError, FileNotFoundError) as exc:
+        print(f"turntable_scanner: teaching view not updated: {exc}")
+
+
 # Blender 5.0 warns about "//" paths unless the property says it supports them (4.2 lacks the option).
 _BLEND_RELATIVE = {"options": {"PATH_SUPPORTS_BLEND_RELATIVE"}} if bpy.app.version >= (5, 0, 0) else {}
+_RIG = {"update": _update_rig}
 
 
 class ScannerSettings(bpy.types.PropertyGroup):
-    preset: EnumProperty(name="Preset", items=_preset_items, description="Rig and pipeline preset")
-    frames: IntProperty(name="Frames", default=0, min=0, max=100000,
-                        description="Frames per turn (0: the preset's)")
-    resolution_percent: IntProperty(name="Resolution %", default=0, min=0, max=100, subtype="PERCENTAGE",
-                                    description="Resolution percentage (0: the preset's)")
-    engine: EnumProperty(name="Engine", items=[("PRESET", "Preset", "The preset's engine"),
-                                               ("eevee", "Eevee", "Render with Eevee"),
-                                               ("cycles", "Cycles", "Render with Cycles on the CPU")],
-                         default="PRESET")
+    preset: EnumProperty(name="Preset", items=_preset_items, update=_update_preset,
+                         description="Load a preset (presets/ or your own saved ones) into these settings")
+    # capture (Scan panel; resolution on the Rig panel's camera)
+    frames: IntProperty(name="Steps per Revolution", default=_d("capture", "frames", 400), min=1, max=100000,
+                        description="Frames per turn of the turntable (one laser image per step)")
+    resolution_x: IntProperty(name="Width", default=_d("capture", "resolution_x", 1920), min=16, max=16384,
+                              subtype="PIXEL", **_RIG)
+    resolution_y: IntProperty(name="Height", default=_d("capture", "resolution_y", 1080), min=16, max=16384,
+                              subtype="PIXEL", **_RIG)
+    resolution_percent: IntProperty(name="Resolution %", default=_d("capture", "resolution_percent", 100),
+                                    min=1, max=100, subtype="PERCENTAGE", **_RIG,
+                                    description="Percentage of the width and height the frames are rendered at")
+    engine: EnumProperty(name="Engine", default=_d("capture", "engine", "eevee"), **_RIG,
+                         items=[("eevee", "Eevee", "Render with Eevee"),
+                                ("cycles", "Cycles", "Render with Cycles on the CPU")])
+    samples: IntProperty(name="Samples", default=_d("capture", "samples", 4), min=1, max=4096, **_RIG)
+    laser_off: BoolProperty(name="Laser-Off Frames", default=_d("capture", "laser_off", False),
+                            description="Also render a frame with the laser off at every step; it is "
+                                        "subtracted before detection (ambient light, red objects)")
+    poses: EnumProperty(name="Poses", default="1",
+                        items=[("1", "1", "One pose"), ("2", "2", "Two poses"), ("3", "3", "Three poses"),
+                               ("auto", "Auto", "As many poses (up to 3) as it takes to see what the first missed")],
+                        description="Scans of the object in different resting poses, registered and merged "
+                                    "(preset key capture.poses)")
+    # rig
+    focal_mm: FloatProperty(name="Focal Length", default=_d("rig", "focal_mm", 50.0), min=1.0, max=1000.0,
+                            unit="CAMERA", **_RIG)
+    sensor_mm: FloatProperty(name="Sensor Width", default=_d("rig", "sensor_mm", 36.0), min=1.0, max=100.0,
+                             unit="CAMERA", **_RIG)
+    camera_margin: FloatProperty(name="Distance", default=_d("rig", "margin", 1.1), min=1.0, max=5.0, **_RIG,
+                                 description="Camera distance, as a multiple of the distance at which the "
+                                             "object's bounding sphere just fills the frame")
+    camera_elevation_deg: FloatProperty(name="Elevation", default=_d("rig", "camera_elevation_deg", 20.0),
+                                        min=-30.0, max=80.0, **_RIG,
+                                        description="Camera height, degrees above the object's centre")
+    laser_angle_deg: FloatProperty(name="Laser Position", default=_d("rig", "laser_angle_deg", 30.0),
+                                   min=5.0, max=80.0, **_RIG,
+                                   description="Degrees around the turntable axis from the camera to the laser "
+                                               "(the triangulation angle)")
+    stripe_width_px: FloatProperty(name="Line Width", default=_d("rig", "stripe_width_px", 3.0), min=0.5,
+                                   max=50.0, **_RIG, description="Width of the laser line in image pixels")
+    laser_irradiance: FloatProperty(name="Power", default=_d("rig", "laser_irradiance", 6.0), min=0.01,
+                                    max=1000.0, **_RIG,
+                                    description="Laser irradiance on the object (sets the spot light's watts "
+                                                "from its distance)")
+    laser_color: FloatVectorProperty(name="Colour", subtype="COLOR", size=3, min=0.0, max=1.0,
+                                     default=tuple(_d("rig", "laser_color", (1.0, 0.0, 0.0))), **_RIG,
+                                     description="Laser colour (linear RGB); the detector weighs the channels by it")
+    ambient: FloatProperty(name="Ambient", default=_d("rig", "ambient", 0.02), min=0.0, max=10.0, **_RIG)
+    albedo: FloatProperty(name="Albedo", default=_d("rig", "albedo", 0.8), min=0.01, max=1.0, **_RIG,
+                          description="Grey of the matte material given to an object that has none")
+    turntable_margin: FloatProperty(name="Turntable Diameter", default=_d("rig", "turntable_margin", 1.3),
+                                    min=1.0, max=5.0, **_RIG,
+                                    description="Turntable (and working volume) diameter, as a multiple of the "
+                                                "object's")
+    # reconstruct
+    detector: EnumProperty(name="Detector", default=_d("reconstruct", "detector", "subpixel"),
+                           items=[("subpixel", "Sub-pixel", "Plateau-centred centre of gravity of every run "
+                                                            "above threshold (linear 0-1 threshold)"),
+                                  ("report2020", "Report 2020", "The 2020 report's row maximum after a Gaussian "
+                                                                "window (8-bit 0-255 threshold)")])
+    threshold: FloatProperty(name="Threshold", default=_d("reconstruct", "threshold", 0.08), min=0.0, max=255.0,
+                             description="Laser intensity threshold: 0-1 linear for sub-pixel, 0-255 for Report 2020")
+    window: IntProperty(name="Window", default=_d("reconstruct", "window", 5), min=1, max=99,
+                        description="Gaussian window length (Report 2020 detector)")
+    min_width: IntProperty(name="Min Width", default=_d("reconstruct", "min_width", 1), min=1, max=1000)
+    max_width: IntProperty(name="Max Width", default=_d("reconstruct", "max_width", 30), min=1, max=1000)
+    pixel_skip: IntProperty(name="Pixel Skip", default=_d("reconstruct", "pixel_skip", 1), min=1, max=64,
+                            description="Use every n-th image row")
+    image_skip: IntProperty(name="Image Skip", default=_d("reconstruct", "image_skip", 1), min=1, max=64,
+                            description="Use every n-th frame")
+    floor_margin_pct: FloatProperty(name="Floor Margin %", default=_d("reconstruct", "floor_margin_pct", 0.5),
+                                    min=0.0, max=20.0)
+    outlier_k: IntProperty(name="Outlier k", default=_d("reconstruct", "outlier_k", 8), min=0, max=200,
+                           description="Neighbours of the k-NN density filter (0: off)")
+    outlier_std: FloatProperty(name="Outlier Std", default=_d("reconstruct", "outlier_std", 3.0), min=0.1, max=100.0)
+    statistical_k: IntProperty(name="Statistical k", default=_d("reconstruct", "statistical_k", 0), min=0, max=200,
+                               description="Open3D statistical outlier removal (0: off)")
+    cluster_min_fraction: FloatProperty(name="Min Cluster", default=_d("reconstruct", "cluster_min_fraction", 0.0),
+                                        min=0.0, max=0.5, description="Drop isolated clusters smaller than this "
+                                                                      "fraction of the cloud")
+    normal_k: IntProperty(name="Normal k", default=_d("reconstruct", "normal_k", 16), min=3, max=200)
+    mesher: EnumProperty(name="Mesher", default=_d("reconstruct", "mesher", "poisson"),
+                         items=[("poisson", "Poisson", "Open3D screened Poisson, trimmed to the measured points"),
+                                ("grid", "Grid", "Range-image mesh per scan (fast)"),
+                                ("ball_pivoting", "Ball Pivoting", "Open3D ball pivoting, three radii"),
+                                ("alpha", "Alpha Shape", "Open3D alpha shape"),
+                                ("delaunay", "Delaunay", "PyVista 3-D Delaunay (the 2020 report's; alpha 0 = hull)")])
+    poisson_depth: IntProperty(name="Depth", default=_d("reconstruct", "poisson_depth", 9), min=4, max=12)
+    poisson_trim: FloatProperty(name="Trim", default=_d("reconstruct", "poisson_trim", 1.5), min=0.5, max=50.0)
+    alpha: FloatProperty(name="Alpha", default=_d("reconstruct", "alpha", 4.0), min=0.1, max=100.0,
+                         description="Alpha shape radius, in sampling distances")
+    grid_max_edge: FloatProperty(name="Max Edge", default=_d("reconstruct", "grid_max_edge", 4.0), min=0.5,
+                                 max=100.0, description="Longest grid edge, in sampling distances")
+    delaunay_alpha: FloatProperty(name="Alpha", default=_d("reconstruct", "delaunay_alpha", 0.0), min=0.0, max=1e9)
+
     output_dir: StringProperty(name="Output", subtype="DIR_PATH", default="//scan_result", **_BLEND_RELATIVE,
                                description="Result directory: scan_00/ frames, cloud, mesh, report")
+    # results
     last_report: StringProperty(name="Report", subtype="FILE_PATH", default="")
     forward_pct: FloatProperty(name="Forward %", default=-1.0)
     backward_pct: FloatProperty(name="Backward %", default=-1.0)
     total_pct: FloatProperty(name="Total %", default=-1.0)
+    max_forward_pct_L: FloatProperty(name="Max forward % of L", default=-1.0)
+    fscore_pct: FloatProperty(name="F-score 0.5 %", default=-1.0)
     result_layout: EnumProperty(name="Layout", default="side_by_side",
                                 items=[("side_by_side", "Side by Side", "The ground truth beside the reconstruction (+X)"),
                                        ("overlay", "Overlay", "The ground truth in place, over the reconstruction")],
@@ -53,14 +225,50 @@ class ScannerSettings(bpy.types.PropertyGroup):
                                 description="How the imported ground truth is shown")
     show_legend: BoolProperty(name="Legend", default=False, update=_update_show_legend,
                               description="Draw the heat map's colour scale in the 3D views")
+    # the running scan (written by the modal Scan, read by the panel)
+    scan_running: BoolProperty(name="Scanning", default=False)
+    scan_progress: FloatProperty(name="Progress", default=0.0, min=0.0, max=1.0, subtype="FACTOR")
+    scan_status: StringProperty(name="Status", default="")
+    live_preview: BoolProperty(name="Live Preview", default=True,
+                               description="Grow the measured cloud in the viewport as frames arrive")
+    # teaching view
+    teach_frame: IntProperty(name="Frame", default=0, min=0, update=_update_teach_frame,
+                             description="Turntable step to show stage by stage")
+    teach_live: BoolProperty(name="Follow Slider", default=True,
+                             description="Rebuild the teaching view when the frame slider moves")
+    teach_rays: IntProperty(name="Rays", default=40, min=1, max=2000,
+                            description="Camera rays drawn (evenly spread over the detected stripe points)")
 
     def preset_dict(self) -> dict:
-        from ..core.presets import load_preset, with_overrides
-        return with_overrides(load_preset(self.preset), **{
-            "capture.frames": self.frames or None,
-            "capture.resolution_percent": self.resolution_percent or None,
-            "capture.engine": None if self.engine == "PRESET" else self.engine,
-        })
+        """The preset these settings make: the loaded preset with every shown setting in place."""
+        from ..core.presets import with_overrides
+        from .user_presets import preset_path
+        base = load_preset(preset_path(self.preset)) if self.preset else _DEFAULT
+        return with_overrides(base, **{key: self._value(prop) for prop, key in FIELDS.items()})
+
+    def _value(self, prop):
+        v = getattr(self, prop)
+        if prop == "poses":
+            return v if v == "auto" else int(v)
+        if prop == "laser_color":
+            return [float(f"{c:.6g}") for c in v]
+        if isinstance(v, float):  # Blender stores single precision: 0.08 comes back 0.0799999982
+            return float(f"{v:.6g}")
+        return v
+
+
+def apply_preset(settings: ScannerSettings, preset: dict) -> None:
+    """Set every property from the preset; a key the preset leaves out goes back to its default."""
+    with _batch():
+        for prop, dotted in FIELDS.items():
+            section, key = dotted.split(".", 1)
+            value = preset[section].get(key)
+            if value is None:
+                settings.property_unset(prop)
+            elif prop == "poses":
+                settings.poses = str(value)
+            else:
+                setattr(settings, prop, value)
 
 
 CLASSES = (ScannerSettings,)

@@ -9,8 +9,10 @@ _cli_handle = None
 
 def _classes():
     from . import panels, properties
+    from ..operators import presets as preset_ops
     from ..operators import scan as scan_ops
-    return (*properties.CLASSES, *scan_ops.CLASSES, *panels.CLASSES)
+    from ..operators import teaching as teaching_ops
+    return (*properties.CLASSES, *scan_ops.CLASSES, *preset_ops.CLASSES, *teaching_ops.CLASSES, *panels.CLASSES)
 
 
 def _result_classes():

@@ -20,6 +20,7 @@ COLLECTION = "Turntable Scanner Rig"
 TURNTABLE = "Scanner Turntable"
 CAMERA = "Scanner Camera"
 LASER = "Scanner Laser"
+LASER_SHEET = "Scanner Laser Sheet"
 
 
 def eevee_engine_id() -> str:
@@ -137,8 +138,44 @@ def _link(coll, ob):
 
 def create_rig(scene, ob: bpy.types.Object, preset: dict) -> RigGeometry:
     """Build turntable, laser and camera around `ob` (placed on the turntable first)."""
+    place_on_turntable(ob)
+    return apply_rig(scene, ob, preset)
+
+
+def rig_target(scene=None) -> bpy.types.Object | None:
+    """The object the rig was built around (the turntable's mesh child), or None without a rig."""
+    tt = bpy.data.objects.get(TURNTABLE)
+    if tt is None:
+        return None
+    name = tt.get("scan_target")
+    ob = bpy.data.objects.get(name) if name else None
+    return ob if ob is not None and ob.parent == tt else None
+
+
+def update_rig(scene, preset: dict) -> RigGeometry | None:
+    """Re-apply the settings to the rig already in the scene (the properties' update callback):
+    the object stays where it is; camera, laser, sheet, turntable and render settings follow."""
+    ob = rig_target(scene)
+    if ob is None:
+        return None
+    tt = bpy.data.objects[TURNTABLE]
+    angle = tt.rotation_euler.z  # the cylinder about the axis does not depend on it
+    geo = apply_rig(scene, ob, preset)
+    tt.rotation_euler.z = angle
+    return geo
+
+
+def object_cylinder(ob: bpy.types.Object) -> tuple[float, float]:
+    """Radius and height of the object's bounding cylinder about the turntable axis (world z)."""
+    v = world_vertices(ob)
+    return float(np.linalg.norm(v[:, :2], axis=1).max()), float(v[:, 2].max() - v[:, 2].min())
+
+
+def apply_rig(scene, ob: bpy.types.Object, preset: dict) -> RigGeometry:
+    """Size and place turntable, laser (with its viewport sheet) and camera for `ob`, already on
+    the turntable; the objects are made on first use and updated in place after that."""
     cap, rig = preset["capture"], preset["rig"]
-    radius, height = place_on_turntable(ob)
+    radius, height = object_cylinder(ob)
     pct = cap.get("resolution_percent", 100) / 100.0
     w = max(16, int(cap.get("resolution_x", 1920) * pct))
     h = max(16, int(cap.get("resolution_y", 1080) * pct))
@@ -166,8 +203,10 @@ def create_rig(scene, ob: bpy.types.Object, preset: dict) -> RigGeometry:
     disc.scale = (geo.turntable_disc_radius, geo.turntable_disc_radius, thick)
     disc.location = (0.0, 0.0, -thick / 2 - 1e-4 * height)
     disc.parent = tt
-    ob.parent = tt
-    ob.matrix_parent_inverse = Matrix.Identity(4)
+    if ob.parent != tt:
+        ob.parent = tt
+        ob.matrix_parent_inverse = Matrix.Identity(4)
+    tt["scan_target"] = ob.name
     if not ob.data.materials:
         ob.data.materials.append(_matte("Scanner Object", float(rig.get("albedo", 0.8))))
 
@@ -181,6 +220,11 @@ def create_rig(scene, ob: bpy.types.Object, preset: dict) -> RigGeometry:
     _link(coll, cam)
     cam.matrix_world = Matrix(cv_to_blender_camera(geo.camera.cam_to_table).tolist())
     scene.camera = cam
+    # the viewport draws the camera's own frustum: make it reach the object's centre
+    dist = float(np.linalg.norm(geo.camera.center - np.array([0.0, 0.0, height / 2])))
+    cam_data.display_size = dist * geo.sensor_mm / geo.focal_mm
+    cam_data.show_limits = False
+    cam_data.passepartout_alpha = 0.8
 
     light = bpy.data.lights.get(LASER) or bpy.data.lights.new(LASER, "SPOT")
     light.color = geo.laser.color
@@ -193,6 +237,7 @@ def create_rig(scene, ob: bpy.types.Object, preset: dict) -> RigGeometry:
     _link(coll, laser)
     laser.matrix_world = Matrix(geo.laser_matrix.tolist())
     laser.scale = (geo.laser_scale_x, 1.0, 1.0)
+    _laser_sheet(coll, laser, geo, float(np.linalg.norm(geo.laser.point - np.array([0.0, 0.0, height / 2]))))
 
     world = scene.world or bpy.data.worlds.new("Scanner World")
     scene.world = world
@@ -209,6 +254,38 @@ def create_rig(scene, ob: bpy.types.Object, preset: dict) -> RigGeometry:
         world.probe_resolution = "128"  # faster Eevee world lighting; the laser is direct light
     configure_render(scene, preset, w, h)
     return geo
+
+
+def _laser_sheet(coll, laser, geo: RigGeometry, reach: float) -> bpy.types.Object:
+    """A translucent fan in the laser's plane, for the viewport only (never rendered): the sheet of
+    light the spot makes (its local YZ plane, shining along -Z, opening spot_size)."""
+    me = bpy.data.meshes.get(LASER_SHEET) or bpy.data.meshes.new(LASER_SHEET)
+    n = 24
+    a = np.linspace(-geo.spot_size_rad / 2, geo.spot_size_rad / 2, n + 1)
+    r = 1.25 * reach
+    verts = np.vstack([[0.0, 0.0, 0.0], np.stack([np.zeros_like(a), r * np.sin(a), -r * np.cos(a)], 1)])
+    faces = [(0, i + 1, i + 2) for i in range(n)]
+    me.clear_geometry()
+    me.from_pydata(verts.tolist(), [], faces)
+    me.update()
+    mat = bpy.data.materials.get(LASER_SHEET) or bpy.data.materials.new(LASER_SHEET)
+    mat.diffuse_color = (*geo.laser.color, 0.25)  # solid-mode viewport colour, translucent
+    if not me.materials:
+        me.materials.append(mat)
+    sheet = bpy.data.objects.get(LASER_SHEET) or bpy.data.objects.new(LASER_SHEET, me)
+    _link(coll, sheet)
+    sheet.parent = laser  # the sheet lies in the light's YZ plane: the light's thin X scale leaves it be
+    sheet.matrix_parent_inverse = Matrix.Identity(4)
+    sheet.matrix_basis = Matrix.Identity(4)
+    sheet.hide_render = True
+    sheet.hide_select = True
+    sheet.display_type = "SOLID"
+    sheet.color = (*geo.laser.color, 0.25)
+    sheet.show_in_front = False
+    for attr in ("visible_camera", "visible_shadow", "visible_diffuse", "visible_glossy"):
+        if hasattr(sheet, attr):
+            setattr(sheet, attr, False)
+    return sheet
 
 
 def configure_render(scene, preset: dict, w: int, h: int) -> None:

@@ -36,11 +36,24 @@ class StripePoints:
         return StripePoints(np.zeros(0, np.int32), np.zeros(0), np.zeros(0))
 
 
-def stripe_intensity(rgb: np.ndarray, background: np.ndarray | None = None) -> np.ndarray:
-    """Red laser intensity max(R - 0.5 G - 0.5 B, 0); minus a laser-off frame when there is one."""
+def stripe_intensity(rgb: np.ndarray, background: np.ndarray | None = None,
+                     color=(1.0, 0.0, 0.0)) -> np.ndarray:
+    """Laser intensity; for a red laser max(R - 0.5 G - 0.5 B, 0) (the 2020 report's). Minus a
+    laser-off frame when there is one.
+
+    Another laser colour c weighs each channel by w = c - 0.5 (1 - c) (+1 on the laser's channels,
+    -0.5 on the others), scaled so that a pure laser of that colour reads its own intensity.
+    """
     if background is not None:
         rgb = np.clip(rgb - background, 0.0, None)
-    return np.maximum(rgb[..., 0] - 0.5 * (rgb[..., 1] + rgb[..., 2]), 0.0)
+    c = np.asarray(color, dtype=np.float64)
+    if np.array_equal(c, (1.0, 0.0, 0.0)):
+        return np.maximum(rgb[..., 0] - 0.5 * (rgb[..., 1] + rgb[..., 2]), 0.0)
+    w = c - 0.5 * (1.0 - c)
+    norm = float(c @ w)
+    if norm <= 0:
+        raise ValueError(f"laser colour {tuple(color)} has no channel to detect it by")
+    return np.maximum(rgb @ (w / norm).astype(rgb.dtype), 0.0)
 
 
 def detect_subpixel(intensity: np.ndarray, threshold: float = 0.08, min_width: int = 1,

@@ -72,7 +72,8 @@ class CloudBuilder:
     def add_frame(self, frame, rgb: np.ndarray) -> int:
         background = self.background(frame)
         with self.timer.stage("detect"):
-            stripes = detect(stripe_intensity(rgb, background), self.settings)
+            color = self.scan.laser(frame.laser_id).color if frame.laser_id is not None else (1.0, 0.0, 0.0)
+            stripes = detect(stripe_intensity(rgb, background, color), self.settings)
         self.points_detected += len(stripes)
         with self.timer.stage("triangulate"):
             n = 0

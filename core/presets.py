@@ -24,6 +24,7 @@ SCHEMA = {
         "engine": (str, ("eevee", "cycles", "raycast")),
         "samples": (int, 1, 4096),
         "laser_off": (bool,),
+        "poses": (int, 1, 3, ("auto",)),  # scan in 1-3 poses, or "auto" (multi-pose capture: issue 4)
     },
     "rig": {
         "focal_mm": (float, 1.0, 1000.0),
@@ -36,6 +37,7 @@ SCHEMA = {
         "ambient": (float, 0.0, 10.0),
         "albedo": (float, 0.01, 1.0),
         "turntable_margin": (float, 1.0, 5.0),
+        "laser_color": (list, 3, 0.0, 1.0),  # linear RGB of the laser (the detector weighs channels by it)
     },
     "reconstruct": {
         "detector": (str, ("subpixel", "report2020")),
@@ -104,12 +106,21 @@ def _check(value, rule, path, name):
         if not isinstance(value, bool):
             raise InputError(f"expected true or false, found {value!r}", path, name)
         return value
+    if kind is list:  # a fixed-length list of numbers in a range (a colour)
+        n, lo, hi = rule[1:]
+        if (not isinstance(value, (list, tuple)) or len(value) != n
+                or not all(isinstance(x, (int, float)) and not isinstance(x, bool) and lo <= x <= hi for x in value)):
+            raise InputError(f"expected a list of {n} numbers from {lo} to {hi}, found {value!r}", path, name)
+        return [float(x) for x in value]
+    if len(rule) == 4 and value in rule[3]:  # a number, or one of a few words (poses: 1-3 or "auto")
+        return value
     if kind is str:
         if value not in rule[1]:
             raise InputError(f"expected one of {list(rule[1])}, found {value!r}", path, name)
         return value
     if isinstance(value, bool) or not isinstance(value, (int, float)) or (kind is int and not float(value).is_integer()):
-        raise InputError(f"expected {'an integer' if kind is int else 'a number'}, found {value!r}", path, name)
+        words = f" or one of {list(rule[3])}" if len(rule) == 4 else ""
+        raise InputError(f"expected {'an integer' if kind is int else 'a number'}{words}, found {value!r}", path, name)
     lo, hi = rule[1], rule[2]
     if not lo <= value <= hi:
         raise InputError(f"expected {lo} to {hi}, found {value!r}", path, name)

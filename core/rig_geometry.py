@@ -92,7 +92,8 @@ def build_rig(radius: float, height: float, image_w: int, image_h: int, rig: dic
     # A Blender spot of power P gives a Lambertian surface of albedo rho a radiance of
     # P rho cos(theta) / (4 pi^2 d^2) (measured); laser_irradiance E sets P = 4 pi d^2 E.
     power = 4.0 * math.pi * dist ** 2 * float(rig.get("laser_irradiance", 6.0))
-    laser = Laser(0, lpos, lx, (1.0, 0.0, 0.0), 650.0)
+    color = tuple(float(c) for c in rig.get("laser_color", (1.0, 0.0, 0.0)))
+    laser = Laser(0, lpos, lx, color, 650.0)
     tmargin = float(rig.get("turntable_margin", 1.3))
     turntable = Turntable(radius=radius * tmargin, height=height * tmargin)
     return RigGeometry(camera, laser, turntable, lm, spot, scale_x, power, focal, sensor, radius * tmargin)

@@ -47,3 +47,14 @@ def test_overrides_are_validated():
     assert p["capture"]["frames"] == 5 and p["capture"]["engine"] == "eevee"
     with pytest.raises(InputError, match="capture.frames"):
         with_overrides(p, **{"capture.frames": -1})
+
+
+def test_poses_and_laser_colour_are_validated():
+    p = load_preset("default")
+    assert with_overrides(p, **{"capture.poses": "auto"})["capture"]["poses"] == "auto"
+    assert with_overrides(p, **{"capture.poses": 3})["capture"]["poses"] == 3
+    assert with_overrides(p, **{"rig.laser_color": (0, 1, 0)})["rig"]["laser_color"] == [0.0, 1.0, 0.0]
+    for dotted, bad in (("capture.poses", 4), ("capture.poses", "many"), ("rig.laser_color", [1, 0]),
+                        ("rig.laser_color", [2, 0, 0])):
+        with pytest.raises(InputError, match=dotted):
+            with_overrides(p, **{dotted: bad})
