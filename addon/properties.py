@@ -77,8 +77,13 @@ def _preset_items(self, context):
 
 
 def _update_preset(self, context):
+    from ..core.errors import InputError
     from .user_presets import preset_path
-    apply_preset(self, load_preset(preset_path(self.preset)))
+    try:
+        apply_preset(self, load_preset(preset_path(self.preset)))
+    except InputError as exc:  # the settings stay as they were
+        print(f"turntable_scanner: preset not loaded: {exc}")
+        return
     _update_rig(self, context)
 
 

@@ -47,7 +47,9 @@ def save_user_preset(name: str, preset: dict, description: str = "") -> Path:
                          "space, '_', '-' or '.', starting with a letter or digit")
     data = {"name": name, "description": description or f"Saved from Blender ({preset.get('name')} edited)",
             **{s: preset[s] for s in ("capture", "rig", "reconstruct")}}
-    path = user_preset_dir(create=True) / f"{name}.json"
+    folder = user_preset_dir(create=True)
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"{name}.json"
     validate_preset(data, path)
     tmp = path.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(data, indent=1) + "\n")

@@ -16,11 +16,13 @@ class SCANNER_OT_load_preset(bpy.types.Operator):
     name: bpy.props.StringProperty(name="Preset", description="A preset in presets/, or user:NAME for a saved one")
 
     def execute(self, context):
-        from ..addon.user_presets import preset_choices
+        from ..addon.user_presets import preset_choices, preset_path
+        from ..core.presets import load_preset
         if self.name not in {i for i, _, _ in preset_choices()}:
             self.report({"ERROR"}, f"No preset {self.name!r}")
             return {"CANCELLED"}
         try:
+            load_preset(preset_path(self.name))  # refused here, with file and field, if it is invalid
             context.scene.turntable_scanner.preset = self.name  # its update loads it and updates the rig
         except InputError as exc:
             self.report({"ERROR"}, str(exc))
