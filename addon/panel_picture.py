@@ -44,7 +44,8 @@ def _op_label(idname: str) -> str:
 def _prop_value(data, prop: str) -> tuple[str, str, dict]:
     rna = data.bl_rna.properties[prop]
     value = getattr(data, prop)
-    extra = {"type": rna.type, "subtype": rna.subtype}
+    # (reading `subtype` of a property with a unit makes Blender 5.0 print a warning)
+    extra = {"type": rna.type, "subtype": rna.subtype if getattr(rna, "unit", "NONE") == "NONE" else "NONE"}
     if rna.type == "ENUM":
         items = [e.name for e in rna.enum_items]
         name = bpy.types.UILayout.enum_item_name(data, prop, value) or str(value)  # dynamic items too
@@ -117,8 +118,9 @@ class RecordingLayout:
                                        extra={"icon": icon, "depress": depress}))
         return _OpProps()
 
-    def menu(self, menu, text="", icon="NONE", **_):
-        self.item.children.append(Item("menu", text or getattr(bpy.types, menu).bl_label, extra={"icon": icon}))
+    def menu(self, menu, text=None, icon="NONE", **_):
+        self.item.children.append(Item("menu", getattr(bpy.types, menu).bl_label if text is None else text,
+                                       extra={"icon": icon}))
 
     def progress(self, factor=0.0, type="BAR", text=""):
         self.item.children.append(Item("progress", text, extra={"factor": float(factor)}))
@@ -146,6 +148,7 @@ def record_panels(context):
 # ------------------------------------------------------------------ drawing (Pillow)
 
 BG, PANEL, HEADER, WIDGET, WIDGET_HI, BOX = (40, 40, 40), (48, 48, 48), (61, 61, 61), (84, 84, 84), (71, 114, 179), (42, 42, 42)
+GLYPHS = {"TRIA_LEFT": "◀", "TRIA_RIGHT": "▶", "ADD": "+", "PRESET": "☰"}  # icon-only buttons
 TEXT, TEXT_DIM, ROW = (230, 230, 230), (160, 160, 160), 24
 
 
@@ -216,7 +219,7 @@ class _Painter:
         elif k in ("operator", "menu"):
             fill = WIDGET_HI if item.extra.get("depress") else WIDGET
             self.d.rounded_rectangle([x, y + 2, x + w, y + ROW - 2], 4, fill=fill)
-            label = item.text or ("▾" if k == "menu" else "•")
+            label = item.text or GLYPHS.get(item.extra.get("icon"), "•")
             if k == "menu" and item.text:
                 label += "  ▾"
             self.text(x + w / 2, mid, self.fit(label, w), fill=fg, anchor="mm")
@@ -269,7 +272,7 @@ class _Painter:
                 self.text(x + w - 6, mid, item.value, fill=fg, anchor="rm")
 
 
-def render_panel_picture(context, path, width: int = 340) -> str:
+def render_panel_picture(context, path, width: int = 380) -> str:
     """Draw the recorded Scanner panels (every one open) into a PNG at `path`."""
     from PIL import Image, ImageDraw, ImageFont
     import matplotlib
