@@ -34,11 +34,21 @@ class _OpProps:
 
 
 def _op_label(idname: str) -> str:
+    """The operator's label; an operator that does not exist is an error (as in Blender's UI)."""
     mod, name = idname.split(".")
-    try:
-        return getattr(getattr(bpy.ops, mod), name).get_rna_type().name
-    except (AttributeError, KeyError):
-        return idname
+    return getattr(getattr(bpy.ops, mod), name).get_rna_type().name
+
+
+_ICONS: set = set()
+
+
+def _check_icon(icon: str) -> None:
+    """Blender refuses unknown icon names: so does the stand-in."""
+    if not _ICONS:
+        fn = bpy.types.UILayout.bl_rna.functions["operator"]
+        _ICONS.update(e.identifier for e in fn.parameters["icon"].enum_items)
+    if icon not in _ICONS:
+        raise ValueError(f"unknown icon {icon!r}")
 
 
 def _prop_value(data, prop: str) -> tuple[str, str, dict]:
@@ -106,19 +116,23 @@ class RecordingLayout:
         self.item.children.append(Item("separator"))
 
     def label(self, text="", icon="NONE", **_):
+        _check_icon(icon)
         self.item.children.append(Item("label", text, extra={"icon": icon}))
 
     def prop(self, data, prop, text=None, expand=False, icon="NONE", **_):
+        _check_icon(icon)
         name, value, extra = _prop_value(data, prop)
         extra.update(expand=expand, split=self.use_property_split, icon=icon)
         self.item.children.append(Item("prop", name if text is None else text, value, extra))
 
     def operator(self, idname, text=None, icon="NONE", depress=False, **_):
+        _check_icon(icon)
         self.item.children.append(Item("operator", _op_label(idname) if text is None else text,
-                                       extra={"icon": icon, "depress": depress}))
+                                       extra={"icon": icon, "depress": depress, "idname": idname}))
         return _OpProps()
 
     def menu(self, menu, text=None, icon="NONE", **_):
+        _check_icon(icon)
         self.item.children.append(Item("menu", getattr(bpy.types, menu).bl_label if text is None else text,
                                        extra={"icon": icon}))
 

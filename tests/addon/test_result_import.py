@@ -216,52 +216,14 @@ def test_heatmap_png_is_a_real_picture(result_dir, empty_scene, tmp_path):
     assert sat[:100, :80].mean() > 0.03 and sat[:100, -80:].mean() > 0.03
 
 
-class _FakeLayout:
-    """Stands in for UILayout: records what the panel draws and checks names exist."""
-
-    icons = None
-
-    def __init__(self, log):
-        self.log = log
-        if _FakeLayout.icons is None:
-            fn = bpy.types.UILayout.bl_rna.functions["operator"]
-            _FakeLayout.icons = {e.identifier for e in fn.parameters["icon"].enum_items}
-
-    def _child(self, *a, **k):
-        return self
-
-    def _icon(self, k):
-        assert k.get("icon", "NONE") in self.icons, k["icon"]
-
-    column = row = box = _child
-
-    def prop(self, data, name, **k):
-        assert name in data.bl_rna.properties, name
-        self._icon(k)
-        self.log.append(("prop", name))
-
-    def operator(self, idname, **k):
-        cat, op = idname.split(".")
-        assert hasattr(getattr(bpy.ops, cat), op), idname
-        self._icon(k)
-        self.log.append(("operator", idname))
-        return type("Props", (), {})()
-
-    def label(self, **k):
-        self._icon(k)
-        self.log.append(("label", k.get("text")))
-
-
 def test_panel_has_a_results_box(registered):
-    from turntable_scanner.addon.panels import VIEW3D_PT_turntable_scanner
-    log = []
-    fake = type("P", (), {"layout": _FakeLayout(log)})()
-    VIEW3D_PT_turntable_scanner.draw(fake, bpy.context)
-    ops = [x for kind, x in log if kind == "operator"]
-    assert ops[:2] == ["scanner.create_rig", "scanner.scan"]
+    from turntable_scanner.addon.panel_picture import record_panels
+    drawn = {cls.bl_label: items for cls, items in record_panels(bpy.context)}
+    ops = [i.extra["idname"] for items in drawn.values() for i in items if i.kind == "operator"]
+    assert ops.index("scanner.create_rig") < ops.index("scanner.scan")
+    results = {i.extra.get("idname") for i in drawn["Results"] if i.kind == "operator"}
     assert {"scanner.import_result", "scanner.toggle_truth", "scanner.toggle_legend",
-            "scanner.open_report"} <= set(ops)
-    assert ("label", "Results") in log
+            "scanner.open_report"} <= results
 
 
 def test_legend_drawing_code_with_a_stand_in_gpu(result_dir, empty_scene, monkeypatch):
