@@ -57,7 +57,7 @@ def _batch():
 
 
 def _update_rig(self, context):
-    if _applying:
+    if _applying or self.scan_running:  # never change the rig under a running scan
         return
     from ..core.errors import InputError
     from .rig import update_rig

@@ -77,9 +77,6 @@ class SCANNER_OT_scan(bpy.types.Operator):
         if out is None:
             return None
         s = context.scene.turntable_scanner
-        if s.scan_running:
-            self.report({"ERROR"}, "A scan is already running (Esc stops it)")
-            return None
         try:
             return ScanSession(context.scene, ob, out, s.preset_dict(), resume=self.resume,
                                live_preview=s.live_preview and not bpy.app.background)
