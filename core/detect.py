@@ -38,43 +38,63 @@ class StripePoints:
         return StripePoints(np.zeros(0, np.int32), np.zeros(0), np.zeros(0))
 
 
-def stripe_intensity(rgb: np.ndarray, background: np.ndarray | None = None) -> np.ndarray:
-    """Red laser intensity max(R - 0.5 G - 0.5 B, 0); minus a laser-off frame when there is one."""
+def laser_weights(color=(1.0, 0.0, 0.0)) -> np.ndarray:
+    """Channel weights of the stripe intensity for a laser colour c: w = c - 0.5 (1 - c) (+1 on
+    the laser's channels, -0.5 on the others), scaled so that a pure laser of that colour reads its
+    own intensity. Red: (1, -0.5, -0.5), the 2020 report's R - 0.5 G - 0.5 B."""
+    c = np.asarray(color, dtype=np.float64)
+    w = c - 0.5 * (1.0 - c)
+    norm = float(c @ w)
+    if norm <= 0:
+        raise ValueError(f"laser colour {tuple(color)} has no channel to detect it by")
+    return w / norm
+
+
+def stripe_intensity(rgb: np.ndarray, background: np.ndarray | None = None,
+                     color=(1.0, 0.0, 0.0)) -> np.ndarray:
+    """Laser intensity max(rgb . w, 0) (laser_weights); for a red laser max(R - 0.5 G - 0.5 B, 0)
+    (the 2020 report's). Minus a laser-off frame when there is one."""
     if background is not None:
         rgb = np.clip(rgb - background, 0.0, None)
-    return np.maximum(rgb[..., 0] - 0.5 * (rgb[..., 1] + rgb[..., 2]), 0.0)
+    if np.array_equal(np.asarray(color, dtype=np.float64), (1.0, 0.0, 0.0)):
+        return np.maximum(rgb[..., 0] - 0.5 * (rgb[..., 1] + rgb[..., 2]), 0.0)
+    return np.maximum(rgb @ laser_weights(color).astype(rgb.dtype), 0.0)
 
 
 def stripe_pixels(frame: RawFrame, threshold: float, background: RawFrame | None = None,
-                  row_step: int = 1) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
+                  row_step: int = 1, color=(1.0, 0.0, 0.0)) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
     """The pixels whose stripe intensity exceeds threshold: (flat indices, intensities, (h, w)) of
     the image rows row_step apart, without converting the whole frame.
 
-    The intensity never exceeds the red channel (minus the background's), so a comparison of the
-    stored red values finds every candidate; only those are converted to linear light. The values
-    are exactly stripe_intensity's on the converted frame.
+    The intensity is at most (sum of the positive weights) x the largest of the laser's own
+    channels (minus the background's), so comparing those stored channels finds every candidate;
+    only the candidates are converted to linear light, and their values are exactly
+    stripe_intensity's on the converted frame.
     """
     px = frame.pixels[::row_step] if row_step > 1 else frame.pixels
     h, w = px.shape[:2]
-    # candidates: stored red (minus the background's, for linear frames) above the threshold's
-    # stored value, less a margin for rounding; the exact test follows on the few candidates
+    weights = laser_weights(color)
+    channels = np.flatnonzero(weights > 0)
+    # candidates: a laser channel's stored value (minus the background's, for linear frames) above
+    # the threshold's, less a margin for rounding; the exact test follows on the few candidates
     integer = px.dtype.kind in "ui"
-    limit = frame.stored_value(threshold)
+    limit = frame.stored_value(threshold / float(weights[channels].sum()))
     limit = int(np.floor(limit)) - 1 if integer else limit * (1 - 1e-6)
-    red = px[..., 0]
     bpx = None
     if background is not None:
         bpx = background.pixels[::row_step] if row_step > 1 else background.pixels
-        if frame.encoding == "linear":
-            red = np.subtract(red, bpx[..., 0], dtype=np.int32 if integer else np.float32)
-    idx = np.flatnonzero(red > limit)
+    mask = None
+    for ch in channels:
+        value = px[..., ch]
+        if bpx is not None and frame.encoding == "linear":
+            value = np.subtract(value, bpx[..., ch], dtype=np.int32 if integer else np.float32)
+        mask = value > limit if mask is None else mask | (value > limit)
+    idx = np.flatnonzero(mask)
     if idx.size == 0:
         return idx, np.zeros(0, np.float32), (h, w)
     rows, cols = np.divmod(idx, w)
-    rgb = frame.linear(px[rows, cols, :3])
-    if background is not None:
-        rgb = np.clip(rgb - background.linear(bpx[rows, cols, :3]), 0.0, None)
-    val = np.maximum(rgb[:, 0] - 0.5 * (rgb[:, 1] + rgb[:, 2]), 0.0)
+    back = None if bpx is None else background.linear(bpx[rows, cols, :3])
+    val = stripe_intensity(frame.linear(px[rows, cols, :3]), back, color)
     keep = val > threshold
     return idx[keep], val[keep], (h, w)
 
@@ -154,18 +174,20 @@ def detect_report2020(intensity: np.ndarray, threshold: float = 140.0, window: i
                         np.clip(val[keep] / 255.0, 0.0, 1.0))
 
 
-def detect_frame(frame: RawFrame, settings: dict, background: RawFrame | None = None) -> StripePoints:
-    """Stripe centres of a frame as stored, by the detector a preset names. The sub-pixel detector
-    converts only the pixels above its threshold (a few ms a frame); the report's detector filters
-    whole rows, so it converts the whole frame, as it did."""
+def detect_frame(frame: RawFrame, settings: dict, background: RawFrame | None = None,
+                 color=(1.0, 0.0, 0.0)) -> StripePoints:
+    """Stripe centres of a frame as stored, for a laser of `color`, by the detector a preset names.
+    The sub-pixel detector converts only the pixels above its threshold (a few ms a frame); the
+    report's detector filters whole rows, so it converts the whole frame, as it did."""
     name = settings.get("detector", "subpixel")
     if name == "subpixel":
         step = int(settings.get("pixel_skip", 1))
         threshold = float(settings.get("threshold", 0.08))
-        idx, val, shape = stripe_pixels(frame, threshold, background, step)
+        idx, val, shape = stripe_pixels(frame, threshold, background, step, color)
         return subpixel_runs(idx, val, shape, threshold, min_width=int(settings.get("min_width", 1)),
                              max_width=int(settings.get("max_width", 30)), row_step=step)
-    return detect(stripe_intensity(frame.linear(), None if background is None else background.linear()), settings)
+    back = None if background is None else background.linear()
+    return detect(stripe_intensity(frame.linear(), back, color), settings)
 
 
 def detect(intensity: np.ndarray, settings: dict) -> StripePoints:

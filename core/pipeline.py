@@ -79,7 +79,8 @@ class CloudBuilder:
             image = RawFrame(np.asarray(image), 1.0)
         background = self.background(frame)
         with self.timer.stage("detect"):
-            stripes = detect_frame(image, self.settings, background)
+            color = self.scan.laser(frame.laser_id).color if frame.laser_id is not None else (1.0, 0.0, 0.0)
+            stripes = detect_frame(image, self.settings, background, color)
         self.points_detected += len(stripes)
         if len(stripes):
             self._pending.append((frame, stripes))

@@ -74,7 +74,9 @@ def test_frame_without_laser_gives_no_points():
 @pytest.mark.parametrize("dtype,encoding", [(np.uint16, "linear"), (np.uint8, "srgb"), (np.float32, "linear")])
 @pytest.mark.parametrize("row_step", [1, 3])
 @pytest.mark.parametrize("with_background", [False, True])
-def test_detection_on_stored_pixels_equals_detection_on_the_converted_frame(dtype, encoding, row_step, with_background):
+@pytest.mark.parametrize("color", [(1.0, 0.0, 0.0), (1.0, 1.0, 0.0)], ids=["red", "yellow"])
+def test_detection_on_stored_pixels_equals_detection_on_the_converted_frame(dtype, encoding, row_step, with_background,
+                                                                            color):
     """detect_frame converts only the pixels above threshold; it must find exactly what the
     detector finds on the whole frame converted to linear light (stripes, noise, a red object)."""
     from turntable_scanner.core.detect import detect_frame
@@ -83,6 +85,8 @@ def test_detection_on_stored_pixels_equals_detection_on_the_converted_frame(dtyp
     bg = np.zeros_like(lin)
     bg[:, 20:60, 0] = 0.3
     lin = np.clip(lin + bg, 0, 1)
+    if color != (1.0, 0.0, 0.0):
+        lin[..., 1] = np.clip(lin[..., 0] - bg[..., 0] + lin[..., 1] * 0.1, 0, 1)  # a yellow stripe
 
     def stored(x):
         x = linear_to_srgb(x) if encoding == "srgb" else x
@@ -93,8 +97,8 @@ def test_detection_on_stored_pixels_equals_detection_on_the_converted_frame(dtyp
 
     frame, back = stored(lin), (stored(bg) if with_background else None)
     settings = {"detector": "subpixel", "threshold": 0.08, "min_width": 2, "pixel_skip": row_step}
-    fast = detect_frame(frame, settings, back)
-    slow = detect(stripe_intensity(frame.linear(), None if back is None else back.linear()), settings)
+    fast = detect_frame(frame, settings, back, color)
+    slow = detect(stripe_intensity(frame.linear(), None if back is None else back.linear(), color), settings)
     assert len(fast) > 90 // row_step
     assert np.array_equal(fast.rows, slow.rows) and np.array_equal(fast.u, slow.u)
     assert np.array_equal(fast.confidence, slow.confidence)
