@@ -23,6 +23,7 @@ from ..core.mesh_io import TriMesh, write_mesh
 from ..core.progress import Progress
 from ..core.scan_format import FRAME_DIR, Scan, check_output, save_scan, turntable_frames
 from ..core.timing import StageTimer
+from ..core.validate import MAX_FACES, check_mesh_file, inspect_mesh, remove_stale_temporaries
 from . import rig as rigmod
 
 
@@ -30,7 +31,7 @@ class ScanJob:
     """One pose of one object: rig built, scan.json written, frames rendered by step()."""
 
     def __init__(self, scene, ob, out_dir, preset: dict, resume: bool = False, pose_index: int = 0,
-                 progress_stream=None, object_name: str | None = None):
+                 progress_stream=None, object_name: str | None = None, units: str = "m"):
         self.scene, self.ob, self.preset = scene, ob, preset
         self.out_dir = Path(out_dir)
         self.scan_dir = self.out_dir / f"scan_{pose_index:02d}"
@@ -44,10 +45,11 @@ class ScanJob:
                   "view_transform": scene.view_settings.view_transform, "file_format": "TIFF 16-bit linear",
                   "blender": bpy.app.version_string, "preset": preset.get("name")}
         self.scan = Scan(camera=self.geo.camera, lasers=[self.geo.laser], turntable=self.geo.turntable,
-                         frames=frames, laser_off=off, encoding="linear", units="m", render=render,
+                         frames=frames, laser_off=off, encoding="linear", units=units, render=render,
                          truth={"mesh": "../truth.ply", "pose": np.eye(4).tolist()},
                          source={"object": object_name or ob.name}, root=self.scan_dir)
         check_output(self.scan, resume)
+        remove_stale_temporaries(self.scan_dir / FRAME_DIR)
         self.out_dir.mkdir(parents=True, exist_ok=True)
         (self.scan_dir / FRAME_DIR).mkdir(parents=True, exist_ok=True)
         self._write_truth()
@@ -125,7 +127,7 @@ class ScanJob:
         while self.step():
             pass
 
-    def reconstruct(self, progress_stream=None) -> dict:
+    def reconstruct(self, progress_stream=None, extra: dict | None = None) -> dict:
         rigmod.set_turntable_angle(0.0)
         secs = self.render_seconds[1:] or self.render_seconds  # first frame includes shader compilation
         capture = {"frames_rendered": self.rendered, "frames_reused": self.reused,
@@ -133,7 +135,7 @@ class ScanJob:
                    "seconds_per_frame": round(float(np.mean(secs)), 3) if secs else None,
                    "engine": self.scene.render.engine}
         return pipeline.reconstruct(self.scan_dir, self.preset, out_dir=self.out_dir, progress_stream=progress_stream,
-                                    timer=self.timer, builder=self.builder, extra={"capture": capture})
+                                    timer=self.timer, builder=self.builder, extra={"capture": capture, **(extra or {})})
 
 
 @contextmanager
@@ -164,19 +166,41 @@ def reset_scene():
 
 
 def scan_file(mesh_spec: str, out_dir, preset: dict, resume: bool = False, progress_stream=None,
-              reconstruct: bool = True, up: str = "+Z") -> dict:
-    """Headless scan of a mesh file (or 'suzanne'): new scene, rig, frames, reconstruction, report."""
+              reconstruct: bool = True, up: str = "+Z", units: str = "auto", max_faces: int = MAX_FACES) -> dict:
+    """Headless scan of a mesh file (or 'suzanne'): new scene, rig, frames, reconstruction, report.
+
+    The mesh is checked first (core.validate: size, units, faces, manifoldness, placement); what was
+    found goes into report.json under `input`, its warnings to progress_stream (stderr)."""
+    import sys
     out_dir = Path(out_dir).resolve()
     name = "suzanne" if mesh_spec.lower() == "suzanne" else Path(mesh_spec).stem
+    mesh, check = load_checked_mesh(mesh_spec, up, units, max_faces)
+    for w in check.get("warnings", []):
+        print(f"turntable-scanner: warning: {w}", file=progress_stream or sys.stderr)
+    extra = {"input": check}
     if preset["capture"].get("engine") == "raycast":
-        return _raycast_scan(mesh_spec, name, out_dir, preset, resume, progress_stream, reconstruct, up)
+        return _raycast_scan(mesh, name, out_dir, preset, resume, progress_stream, reconstruct, check["units"], extra)
     scene = reset_scene()
-    ob = rigmod.mesh_object_from_file(mesh_spec, up=up)
-    job = ScanJob(scene, ob, out_dir, preset, resume=resume, progress_stream=progress_stream, object_name=name)
+    ob = (rigmod.mesh_object_from_file("suzanne", up=up) if mesh_spec.lower() == "suzanne"
+          else rigmod.object_from_trimesh(mesh, name))
+    job = ScanJob(scene, ob, out_dir, preset, resume=resume, progress_stream=progress_stream, object_name=name,
+                  units=check["units"])
     job.run()
     if not reconstruct:
         return {"scan_dir": str(job.scan_dir)}
-    return job.reconstruct(progress_stream)
+    return job.reconstruct(progress_stream, extra)
+
+
+def load_checked_mesh(mesh_spec: str, up: str = "+Z", units: str = "auto", max_faces: int = MAX_FACES):
+    """The mesh to scan, validated (core.validate.inspect_mesh) and re-centred on the turntable in
+    double precision, and what the checks found. Blender's Suzanne is taken as it is (metres)."""
+    if mesh_spec.lower() == "suzanne":
+        mesh = load_trimesh("suzanne", up)
+        return mesh, {"file": "suzanne", "units": "m" if units == "auto" else units, "units_source": "builtin",
+                      "faces": int(len(mesh.faces)), "vertices": int(len(mesh.vertices)), "warnings": []}
+    check_mesh_file(mesh_spec, max_faces)
+    mesh, check = inspect_mesh(load_trimesh(mesh_spec, up), mesh_spec, units, max_faces)
+    return mesh, check.as_dict()
 
 
 def load_trimesh(mesh_spec: str, up: str = "+Z") -> TriMesh:
@@ -190,13 +214,14 @@ def load_trimesh(mesh_spec: str, up: str = "+Z") -> TriMesh:
     return mesh
 
 
-def _raycast_scan(mesh_spec, name, out_dir, preset, resume, progress_stream, reconstruct, up="+Z"):
+def _raycast_scan(mesh, name, out_dir, preset, resume, progress_stream, reconstruct, units="m", extra=None):
     """The analytic renderer (core.simulate) instead of Blender's: same scan contract, no GPU path."""
     from ..core.simulate import simulate_scan
     timer = StageTimer()
-    mesh = load_trimesh(mesh_spec, up)
     with timer.stage("render"):
-        scan = simulate_scan(mesh, out_dir, preset, progress_stream=progress_stream, object_name=name, resume=resume)
+        scan = simulate_scan(mesh, out_dir, preset, progress_stream=progress_stream, object_name=name, resume=resume,
+                             units=units)
     if not reconstruct:
         return {"scan_dir": str(scan.root)}
-    return pipeline.reconstruct(scan.root, preset, out_dir=out_dir, progress_stream=progress_stream, timer=timer)
+    return pipeline.reconstruct(scan.root, preset, out_dir=out_dir, progress_stream=progress_stream, timer=timer,
+                                extra=extra)

@@ -5,7 +5,8 @@
 
 Exit codes: 0 success; 1 internal error (one-line summary, traceback with --debug); 2 usage or
 input error (names the file and field); 3 finished, but a result is flagged (the mesh fails the
-2020 report's accuracy rule against the given ground truth).
+2020 report's accuracy rule against the given ground truth, or frames were saturated, had no laser,
+or the object overflowed the turntable), or a batch had an object that failed or was flagged.
 """
 
 from __future__ import annotations
@@ -21,14 +22,22 @@ UP_CHOICES = ("+X", "-X", "+Y", "-Y", "+Z", "-Z")
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from ..core.validate import MAX_FACES
     p = argparse.ArgumentParser(prog="turntable-scanner",
                                 description="Simulated laser-stripe turntable 3D scanner and reconstruction.")
     p.add_argument("--debug", action="store_true", help="print tracebacks of internal errors")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    s = sub.add_parser("scan", help="render a turntable scan of a mesh, reconstruct it and report accuracy")
-    s.add_argument("mesh", metavar="MESH", help="PLY/OBJ/STL/glTF file, or 'suzanne' for Blender's monkey")
+    s = sub.add_parser("scan", help="render a turntable scan of a mesh (or a batch), reconstruct it and report accuracy")
+    s.add_argument("mesh", metavar="MESH", nargs="+",
+                   help="PLY/OBJ/STL/glTF file, or 'suzanne' for Blender's monkey; several files or a folder of "
+                        "meshes make a batch: one result folder per object in --out and a summary")
     s.add_argument("--out", required=True, type=Path, help="result directory (created)")
+    s.add_argument("--units", default="auto", choices=("auto", "m", "cm", "mm", "in"),
+                   help="the mesh's length unit (default auto: from its size, 1 mm to 3 m is metres, larger is "
+                        "millimetres, with a warning)")
+    s.add_argument("--max-faces", type=int, default=MAX_FACES,
+                   help=f"refuse meshes with more faces (default {MAX_FACES:,}; 0 = no limit)")
     s.add_argument("--up", default="+Z", choices=UP_CHOICES,
                    help="the mesh's axis that points up (PLY/OBJ/STL carry none; many scans are +Y up)")
     s.add_argument("--preset", default="default", help="preset name in presets/ or a .json path (default: default)")
@@ -142,12 +151,46 @@ def _done(report: dict, out: Path, csv_path) -> int:
         from ..core.report import csv_row, write_csv
         write_csv(csv_path, [csv_row(report)], append=True)
     print(_summary(report, out))
-    return EXIT_FLAGGED if _flagged(report) else EXIT_OK
+    from ..core.validate import flag_reasons
+    reasons = flag_reasons(report)
+    for problem in (report.get("checks") or {}).get("frames", [])[:20]:
+        print(f"turntable-scanner: warning: {problem['file']} (frame {problem['frame']}): {problem['problem']}: "
+              f"found {problem['found']}; expected {problem['expected']}", file=sys.stderr)
+    for reason in reasons:
+        print(f"turntable-scanner: flagged: {reason}", file=sys.stderr)
+    return EXIT_FLAGGED if reasons else EXIT_OK
 
 
-def _flagged(report: dict) -> bool:
-    acc = report.get("accuracy")
-    return bool(acc) and not acc["passes_report_rule"]
+def _scan(args) -> int:
+    """`scan`: one mesh into --out, or a batch (a folder, several meshes): one folder per object."""
+    from ..core.batch import list_objects, run_batch, summary_markdown
+    from ..core.validate import check_output_dir
+    objects, folders, batch = list_objects(args.mesh)
+    check_output_dir(args.out, folders, [s for _, s in objects if s.lower() != "suzanne"], batch, args.resume)
+    preset = _preset(args)
+    from .capture import scan_file
+
+    def scan_one(spec, out):
+        report = scan_file(spec, out, preset, resume=args.resume, reconstruct=not args.no_reconstruct, up=args.up,
+                           units=args.units, max_faces=args.max_faces)
+        if args.heatmap and not args.no_reconstruct:
+            from .result_render import add_heatmap_to_report
+            report = add_heatmap_to_report(out)
+        if batch and not args.no_reconstruct:
+            print(_summary(report, out))
+        return report
+
+    if not batch:
+        report = scan_one(objects[0][1], args.out)
+        if args.no_reconstruct:
+            print(f"Frames and scan.json in {report['scan_dir']}")
+            return EXIT_OK
+        return _done(report, args.out, None)
+    rows = run_batch(objects, args.out, scan_one, sys.stderr)
+    print(summary_markdown(rows))
+    print(f"Summary in {args.out / 'summary.json'}, summary.csv, summary.md: "
+          + ", ".join(f"{sum(r['status'] == s for r in rows)} {s}" for s in ("ok", "flagged", "failed")))
+    return EXIT_OK if all(r["status"] == "ok" for r in rows) else EXIT_FLAGGED
 
 
 def run(argv) -> int:
@@ -198,17 +241,7 @@ def run(argv) -> int:
             print(markdown_table(rows))
             return EXIT_FLAGGED if any(r["passes_report_rule"] is False for r in rows) else EXIT_OK
         if args.command == "scan":
-            preset = _preset(args)
-            from .capture import scan_file
-            report = scan_file(args.mesh, args.out, preset, resume=args.resume,
-                               reconstruct=not args.no_reconstruct, up=args.up)
-            if args.no_reconstruct:
-                print(f"Frames and scan.json in {report['scan_dir']}")
-                return EXIT_OK
-            if args.heatmap:
-                from .result_render import add_heatmap_to_report
-                report = add_heatmap_to_report(args.out)
-            return _done(report, args.out, None)
+            return _scan(args)
     except InputError as exc:
         print(f"turntable-scanner: error: {exc}", file=sys.stderr)
         return EXIT_INPUT

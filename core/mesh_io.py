@@ -84,11 +84,19 @@ def write_mesh(mesh: TriMesh, path) -> Path:
     m = mesh.to_open3d()
     if path.suffix.lower() == ".stl":
         m.compute_triangle_normals()
-    tmp = _atomic_target(path)
-    if not o3d.io.write_triangle_mesh(str(tmp), m, write_ascii=False, write_vertex_normals=False,
-                                      write_vertex_colors=False, write_triangle_uvs=False):
-        raise OSError(f"could not write {path}")
-    os.replace(tmp, path)
+    # The temporary file keeps the final name, in a private folder: OBJ files record their own name.
+    tmp_dir = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    tmp_dir.mkdir(exist_ok=True)
+    tmp = tmp_dir / path.name
+    try:
+        if not o3d.io.write_triangle_mesh(str(tmp), m, write_ascii=False, write_vertex_normals=False,
+                                          write_vertex_colors=False, write_triangle_uvs=False):
+            raise OSError(f"could not write {path}")
+        os.replace(tmp, path)
+    finally:
+        for leftover in tmp_dir.iterdir():
+            leftover.unlink()
+        tmp_dir.rmdir()
     return path
 
 

@@ -25,6 +25,7 @@ from .progress import Progress
 from .scan_format import SCAN_JSON, Scan, load_scan, write_json_atomic
 from .timing import StageTimer
 from .triangulate import axial_radial, inside_volume, triangulate
+from .validate import FrameChecks, OutputSet, check_frames, check_truth_fits
 
 REPORT_FORMAT = "turntable-report"
 REPORT_VERSION = 1
@@ -59,6 +60,7 @@ class CloudBuilder:
         self.frames_done = 0
         self.points_detected = 0
         self._laser_off = {f.index: f for f in scan.laser_off}
+        self.checks = FrameChecks(threshold=settings.get("threshold"))
 
     def background(self, frame):
         """The laser-off frame taken at the same turntable step (same index): ambient light and the
@@ -72,7 +74,9 @@ class CloudBuilder:
     def add_frame(self, frame, rgb: np.ndarray) -> int:
         background = self.background(frame)
         with self.timer.stage("detect"):
-            stripes = detect(stripe_intensity(rgb, background), self.settings)
+            intensity = stripe_intensity(rgb, background)
+            stripes = detect(intensity, self.settings)
+            self.checks.frame(frame, self.scan.frame_path(frame), rgb, intensity, len(stripes))
         self.points_detected += len(stripes)
         with self.timer.stage("triangulate"):
             n = 0
@@ -81,6 +85,8 @@ class CloudBuilder:
                 v = stripes.rows + 0.5
                 pts, ok, eye = triangulate(stripes.u, v, frame.angle_deg, self.scan.camera, laser, self.scan.turntable)
                 inside = inside_volume(pts, self.scan.turntable, self.floor)
+                above = axial_radial(pts, self.scan.turntable)[0] > self.floor
+                self.checks.points(above.sum(), (above & ~inside).sum())
                 pts = pts[inside]
                 n = len(pts)
                 if n:
@@ -225,6 +231,9 @@ def reconstruct(source, preset: dict, out_dir=None, truth_path=None, progress_st
                          "reconstruct one scan_NN folder at a time", source)
     scan_dir = scan_dirs[0]
     scan = load_scan(scan_dir)
+    if builder is None:  # frames from disk: the whole sequence is checked before any is decoded
+        check_frames(scan)
+        check_truth_fits(scan)
     out_dir = Path(out_dir) if out_dir else (scan_dir.parent if scan_dir != Path(source) else scan_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
@@ -245,15 +254,16 @@ def reconstruct(source, preset: dict, out_dir=None, truth_path=None, progress_st
         scale, link = sampling_distances(raw, scan, int(settings.get("image_skip", 1)))
         cloud, counts = clean_cloud(raw, settings, scale, link)
     counts = {"detected": builder.points_detected, **counts}
+    extra = {"checks": builder.checks.summary(scan), **(extra or {})}
     with timer.stage("normals"):
         normals = cloudmod.oriented_normals(cloud.points, cloud.viewpoints, k=int(settings.get("normal_k", 16)),
                                             radius=float(settings.get("normal_radius", 1.5)) * scale)
     if until == "cloud":
-        with timer.stage("write"):
-            outputs = _write_clouds(cloud, normals, out_dir)
-        report = {**_report(scan, scan_dir, out_dir, preset, builder, counts, scale, None, timer,
-                            time.perf_counter() - t_start, outputs), **(extra or {})}
-        write_json_atomic(out_dir / "report.json", report)
+        with OutputSet(out_dir) as staged, timer.stage("write"):
+            outputs = _write_clouds(cloud, normals, staged.dir)
+            report = {**_report(scan, scan_dir, out_dir, preset, builder, counts, scale, None, timer,
+                                time.perf_counter() - t_start, outputs), **(extra or {})}
+            write_json_atomic(staged.dir / "report.json", report)
         return report
     with timer.stage("mesh"):
         skip = int(settings.get("image_skip", 1))
@@ -263,12 +273,14 @@ def reconstruct(source, preset: dict, out_dir=None, truth_path=None, progress_st
                           grid=(cloud.frame, cloud.row, order, int(settings.get("pixel_skip", 1)), full_turn(scan)))
     if len(mesh.faces) == 0:
         raise InputError(f"the mesher '{settings.get('mesher')}' produced no triangles from {len(cloud)} points", scan_dir)
-    with timer.stage("write"):
-        outputs = {**_write_clouds(cloud, normals, out_dir), **write_meshes(mesh, out_dir)}
-    reconstruct_s = time.perf_counter() - t_start
-    truth_path = resolve_truth(truth_path, out_dir, scan)
-    report = _report(scan, scan_dir, out_dir, preset, builder, counts, scale, mesh, timer, reconstruct_s, outputs)
-    return finish(mesh, truth_path, {**report, **(extra or {})}, out_dir, timer)
+    with OutputSet(out_dir) as staged:  # all result files move in together, or none
+        with timer.stage("write"):
+            outputs = {**_write_clouds(cloud, normals, staged.dir), **write_meshes(mesh, staged.dir)}
+        reconstruct_s = time.perf_counter() - t_start
+        truth_path = resolve_truth(truth_path, out_dir, scan)
+        report = _report(scan, scan_dir, out_dir, preset, builder, counts, scale, mesh, timer, reconstruct_s, outputs)
+        report = finish(mesh, truth_path, {**report, **extra}, staged.dir, timer)
+    return report
 
 
 def _write_clouds(cloud: Cloud, normals, out_dir: Path) -> dict:
@@ -305,6 +317,7 @@ def _report(scan, scan_dir, out_dir, preset, builder, counts, scale, mesh, timer
         "version": REPORT_VERSION,
         "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "object": scan.source.get("object", scan_dir.name),
+        "units": scan.units,
         "preset": {"name": preset.get("name"), "reconstruct": settings},
         "scans": [{"dir": str(scan_dir.relative_to(out_dir)) if scan_dir.is_relative_to(out_dir) else str(scan_dir),
                    "frames": len(scan.frames), "frames_used": builder.frames_done,
@@ -339,16 +352,18 @@ def mesh_cloud(cloud_path, preset: dict, out_dir, truth_path=None) -> dict:
         mesh = build_mesh(points, normals, settings, scale)
     if len(mesh.faces) == 0:
         raise InputError(f"the mesher '{settings.get('mesher')}' produced no triangles from {len(points)} points", cloud_path)
-    with timer.stage("write"):
-        outputs = write_meshes(mesh, out_dir)
-    report = {"format": REPORT_FORMAT, "version": REPORT_VERSION, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-              "object": Path(cloud_path).stem, "preset": {"name": preset.get("name"), "reconstruct": settings},
-              "scans": [], "points": {"input": int(len(points))}, "sampling_scale": scale,
-              "mesh": {"vertices": int(len(mesh.vertices)), "faces": int(len(mesh.faces))}, "truth": None,
-              "accuracy": None, "timings_s": {"reconstruct_total": round(time.perf_counter() - t0, 4)},
-              "outputs": {**outputs, "report_json": "report.json", "report_html": "report.html"},
-              "machine": machine_info()}
-    return finish(mesh, Path(truth_path) if truth_path else None, report, out_dir, timer)
+    with OutputSet(out_dir) as staged:
+        with timer.stage("write"):
+            outputs = write_meshes(mesh, staged.dir)
+        report = {"format": REPORT_FORMAT, "version": REPORT_VERSION, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                  "object": Path(cloud_path).stem, "preset": {"name": preset.get("name"), "reconstruct": settings},
+                  "scans": [], "points": {"input": int(len(points))}, "sampling_scale": scale,
+                  "mesh": {"vertices": int(len(mesh.vertices)), "faces": int(len(mesh.faces))}, "truth": None,
+                  "accuracy": None, "timings_s": {"reconstruct_total": round(time.perf_counter() - t0, 4)},
+                  "outputs": {**outputs, "report_json": "report.json", "report_html": "report.html"},
+                  "machine": machine_info()}
+        report = finish(mesh, Path(truth_path) if truth_path else None, report, staged.dir, timer)
+    return report
 
 
 def read_mesh_input_cloud(cloud_path, settings):

@@ -17,6 +17,7 @@ from .progress import Progress
 from .raycast_render import RaycastRenderer, RaycastSettings
 from .rig_geometry import build_rig
 from .scan_format import FRAME_DIR, Scan, check_output, save_scan, turntable_frames
+from .validate import frame_ok, remove_stale_temporaries
 
 
 def place_on_turntable(mesh: TriMesh) -> tuple[TriMesh, float, float]:
@@ -41,8 +42,11 @@ def image_size(preset: dict) -> tuple[int, int]:
 
 
 def simulate_scan(mesh: TriMesh, out_dir, preset: dict, settings: RaycastSettings = RaycastSettings(),
-                  pose_index: int = 0, progress_stream=None, object_name: str = "object", resume: bool = False) -> Scan:
-    """Render a full turn of `mesh` into out_dir/scan_NN/ and write out_dir/truth.ply."""
+                  pose_index: int = 0, progress_stream=None, object_name: str = "object", resume: bool = False,
+                  units: str = "m") -> Scan:
+    """Render a full turn of `mesh` into out_dir/scan_NN/ and write out_dir/truth.ply; `units` is the
+    mesh's length unit, recorded in scan.json. With resume, frames on disk with a sound header of the
+    right size are kept (frames are written atomically, so a killed run leaves whole frames only)."""
     out_dir = Path(out_dir)
     placed, radius, height = place_on_turntable(mesh)
     w, h = image_size(preset)
@@ -52,12 +56,13 @@ def simulate_scan(mesh: TriMesh, out_dir, preset: dict, settings: RaycastSetting
     (scan_dir / FRAME_DIR).mkdir(parents=True, exist_ok=True)
     frames, off = turntable_frames(n, bool(preset["capture"].get("laser_off")))
     scan = Scan(camera=geo.camera, lasers=[geo.laser], turntable=geo.turntable, frames=frames, laser_off=off,
-                encoding="linear", units="m",
+                encoding="linear", units=units,
                 render={"engine": "raycast", "stripe_sigma_px": settings.stripe_sigma_px, "peak": settings.peak,
                         "noise": settings.noise, "seed": settings.seed, "preset": preset.get("name")},
                 truth={"mesh": "../truth.ply", "pose": np.eye(4).tolist()},
                 source={"object": object_name}, root=scan_dir)
     check_output(scan, resume)
+    remove_stale_temporaries(scan_dir / FRAME_DIR)
     write_mesh(placed, out_dir / "truth.ply")
     save_scan(scan, scan_dir)
     renderer = RaycastRenderer(placed, scan, settings)
@@ -65,7 +70,7 @@ def simulate_scan(mesh: TriMesh, out_dir, preset: dict, settings: RaycastSetting
     for i, f in enumerate(frames):
         for fr, on in ((f, True), *(((off[i], False),) if off else ())):
             path = scan.frame_path(fr)
-            if not (resume and path.exists()):
+            if not (resume and frame_ok(path, w, h)):
                 img, _ = renderer.render(fr.angle_deg, 0, laser_on=on, frame_index=fr.index)
                 write_frame(path, img)
         prog.step()
