@@ -218,10 +218,15 @@ def run(argv) -> int:
             return EXIT_FLAGGED if not acc["passes_report_rule"] else EXIT_OK
         if args.command == "reconstruct":
             from ..core.pipeline import reconstruct
+            from ..core.validate import check_output_dir
+            if args.out or args.dir.is_dir():
+                check_output_dir(args.out or args.dir)
             report = reconstruct(args.dir, _preset(args), out_dir=args.out, truth_path=args.truth, until=args.until)
             return _done(report, Path(args.out or args.dir), args.csv)
         if args.command == "mesh":
             from ..core.pipeline import mesh_cloud
+            from ..core.validate import check_output_dir
+            check_output_dir(args.out)
             return _done(mesh_cloud(args.cloud, _preset(args), args.out, args.truth), args.out, args.csv)
         if args.command == "compare":
             from ..core.compare import compare_presets, markdown_table

@@ -416,9 +416,8 @@ def check_output_dir(out, input_folders=(), input_files=(), batch: bool | None =
         probe = probe.parent
     if not probe.is_dir():
         raise InputError(f"{probe} is a file, not a directory; expected a directory for the results", out, "--out")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        test = out / f".write-test-{os.getpid()}"
+    try:  # a probe file in the nearest folder that exists: nothing is created before the run starts
+        test = probe / f".write-test-{os.getpid()}"
         test.write_bytes(b"")
         test.unlink()
     except OSError as exc:

@@ -1,0 +1,69 @@
+"""core.validate without the command line: frame headers (TIFF, PNG, JPEG), mesh checks, units."""
+
+import numpy as np
+import pytest
+
+from turntable_scanner.core.errors import InputError
+from turntable_scanner.core.mesh_io import TriMesh, write_mesh
+from turntable_scanner.core.validate import (OutputSet, check_mesh_file, edge_counts, frame_header, frame_ok,
+                                             header_face_count, infer_units, inspect_mesh)
+
+
+@pytest.mark.parametrize("suffix", [".tif", ".png", ".jpg"])
+def test_frame_header_reads_size_and_catches_truncation(tmp_path, suffix):
+    import imageio.v3 as iio
+    img = (np.random.default_rng(0).random((30, 40, 3)) * 255).astype(np.uint8)
+    path = tmp_path / f"f{suffix}"
+    iio.imwrite(path, img)
+    assert frame_header(path)[:3] == (40, 30, 3)
+    assert frame_ok(path, 40, 30) and not frame_ok(path, 41, 30)
+    path.write_bytes(path.read_bytes()[: path.stat().st_size * 2 // 3])
+    with pytest.raises(InputError, match="truncated|cannot read") as exc:
+        frame_header(path)
+    assert str(path) in str(exc.value)
+    assert not frame_ok(path, 40, 30)
+
+
+def test_edge_counts_and_mesh_warnings(tmp_path, icosphere):
+    assert edge_counts(icosphere.faces) == (0, 0)
+    open_mesh = TriMesh(icosphere.vertices, icosphere.faces[1:])
+    assert edge_counts(open_mesh.faces)[0] == 3
+    placed, check = inspect_mesh(open_mesh, "open.ply")
+    assert check.boundary_edges == 3 and any("open mesh" in w for w in check.warnings)
+    lo = placed.vertices.min(axis=0)
+    hi = placed.vertices.max(axis=0)
+    assert abs(lo[2]) < 1e-12 and np.allclose((lo + hi)[:2] / 2, 0)
+
+
+def test_units_policy():
+    assert infer_units(0.3, "a.ply") == ("m", "size")
+    assert infer_units(300.0, "a.ply") == ("mm", "size")
+    assert infer_units(30.0, "a.ply", "cm") == ("cm", "given")
+    with pytest.raises(InputError, match="no unit makes it"):
+        infer_units(1e7, "a.ply")
+    with pytest.raises(InputError, match="larger than the turntable"):
+        infer_units(300.0, "a.ply", "m")
+    with pytest.raises(InputError, match="smaller than"):
+        infer_units(0.5, "a.ply", "mm")
+
+
+def test_face_count_from_headers(tmp_path, icosphere):
+    for suffix in (".ply", ".stl", ".obj"):
+        p = write_mesh(icosphere, tmp_path / f"m{suffix}")
+        assert header_face_count(p) == len(icosphere.faces), suffix
+        with pytest.raises(InputError, match="--max-faces"):
+            check_mesh_file(p, max_faces=10)
+        check_mesh_file(p, max_faces=0)
+
+
+def test_output_set_moves_all_or_nothing(tmp_path):
+    with OutputSet(tmp_path) as staged:
+        (staged.dir / "mesh.ply").write_text("new")
+        (staged.dir / "report.json").write_text("{}")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["mesh.ply", "report.json"]
+    with pytest.raises(RuntimeError):
+        with OutputSet(tmp_path) as staged:
+            (staged.dir / "mesh.ply").write_text("half")
+            raise RuntimeError("failed")
+    assert (tmp_path / "mesh.ply").read_text() == "new"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["mesh.ply", "report.json"]
