@@ -103,8 +103,8 @@ def build_teaching_view(scene, scan, frame_index: int, settings: dict, n_rays: i
                          scan.root)
     frame = scan.frames[frame_index]
     builder = CloudBuilder(scan, settings)
-    rgb, background = builder.load(frame).linear(), builder.background(frame)
-    stages = frame_stages(scan, frame, rgb, settings, None if background is None else background.linear())
+    rgb = builder.load(frame).linear()
+    stages = frame_stages(scan, frame, rgb, settings, builder.background(frame))
     coll = rigmod.ensure_collection(scene, COLLECTION)
     cam = scan.camera
     tt = scan.turntable

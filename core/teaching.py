@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .detect import StripePoints, detect, stripe_intensity
+from .images import RawFrame
 from .scan_format import Frame, Scan
 from .triangulate import inside_volume, intersect_plane, pixel_rays, to_object_frame
 
@@ -30,7 +31,9 @@ class FrameStages:
 
 def frame_stages(scan: Scan, frame: Frame, rgb: np.ndarray, settings: dict,
                  background: np.ndarray | None = None) -> FrameStages:
-    """Every stage of one frame's reconstruction; `settings` is a preset's reconstruct section."""
+    """Every stage of one frame's reconstruction; `settings` is a preset's reconstruct section.
+    The frame (and background) as linear RGB, or as stored (core.images.RawFrame)."""
+    rgb, background = (x.linear() if isinstance(x, RawFrame) else x for x in (rgb, background))
     laser = scan.laser(frame.laser_id)
     intensity = stripe_intensity(rgb, background, laser.color)
     stripes = detect(intensity, settings)
