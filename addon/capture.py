@@ -170,6 +170,10 @@ def scan_file(mesh_spec: str, out_dir, preset: dict, resume: bool = False, progr
     name = "suzanne" if mesh_spec.lower() == "suzanne" else Path(mesh_spec).stem
     if preset["capture"].get("engine") == "raycast":
         return _raycast_scan(mesh_spec, name, out_dir, preset, resume, progress_stream, reconstruct, up)
+    if int(preset["rig"].get("lasers", 1)) > 1:
+        from ..core.errors import InputError
+        raise InputError("two lasers are simulated by the raycast engine only (--engine raycast); the "
+                         "Blender rig has one laser", preset.get("name"), "rig.lasers")
     scene = reset_scene()
     ob = rigmod.mesh_object_from_file(mesh_spec, up=up)
     job = ScanJob(scene, ob, out_dir, preset, resume=resume, progress_stream=progress_stream, object_name=name)

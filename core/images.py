@@ -13,11 +13,31 @@ def srgb_to_linear(x: np.ndarray) -> np.ndarray:
     return np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4)
 
 
-def read_frame(path, width: int | None = None, height: int | None = None, encoding: str = "linear") -> np.ndarray:
+def linear_to_srgb(x: np.ndarray) -> np.ndarray:
+    x = np.clip(x, 0.0, 1.0)
+    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * x ** (1 / 2.4) - 0.055)
+
+
+def orient_image(img: np.ndarray, ops=()) -> np.ndarray:
+    """Apply scan.json `image.orient` operations in order (views, no copy): "transpose" swaps rows
+    and columns (OpenCV cv2.transpose), "hflip" mirrors left-right (cv2.flip 1), "vflip" top-bottom."""
+    for op in ops:
+        img = np.swapaxes(img, 0, 1) if op == "transpose" else img[:, ::-1] if op == "hflip" else img[::-1]
+    return img
+
+
+def unorient_image(img: np.ndarray, ops=()) -> np.ndarray:
+    """The stored frame whose orient_image(., ops) is img (each operation is its own inverse)."""
+    return orient_image(img, tuple(reversed(tuple(ops))))
+
+
+def read_frame(path, width: int | None = None, height: int | None = None, encoding: str = "linear",
+               orient=()) -> np.ndarray:
     """Return the frame as float32 (height, width, 3) in [0, 1], linear light.
 
     16-bit TIFF (what the Blender rig writes, linear) is read with tifffile; PNG and JPEG (real
-    cameras, 8-bit) with imageio. `encoding` says whether stored values are linear or sRGB.
+    cameras, 8-bit) with imageio. `encoding` says whether stored values are linear or sRGB;
+    `orient` (scan.json image.orient) turns the stored frame before its size is checked.
     """
     path = Path(path)
     if not path.exists():
@@ -36,8 +56,11 @@ def read_frame(path, width: int | None = None, height: int | None = None, encodi
         raw = np.repeat(raw[..., None], 3, axis=2)
     if raw.ndim != 3 or raw.shape[2] < 3:
         raise InputError(f"expected an RGB image, found shape {raw.shape}", path)
+    if orient:
+        raw = np.ascontiguousarray(orient_image(raw, orient))
     if (width is not None and raw.shape[1] != width) or (height is not None and raw.shape[0] != height):
-        raise InputError(f"image is {raw.shape[1]}x{raw.shape[0]}, scan.json says {width}x{height}", path)
+        turned = f" after image.orient {list(orient)}" if orient else ""
+        raise InputError(f"image is {raw.shape[1]}x{raw.shape[0]}{turned}, scan.json says {width}x{height}", path)
     if raw.dtype == np.uint8:
         img = raw[..., :3].astype(np.float32) / 255.0
     elif raw.dtype == np.uint16:

@@ -27,6 +27,11 @@ from .timing import StageTimer
 from .triangulate import axial_radial, inside_volume, triangulate
 
 REPORT_FORMAT = "turntable-report"
+# report.json laser_consistency warns when the median nearest-neighbour distance between two lasers'
+# clouds exceeds this many sampling scales (the spacing of the merged cloud): two lasers that agree
+# interleave their stripes on one surface, so their clouds lie within about one spacing of each other.
+LASER_CONSISTENCY_WARN_RATIO = 1.5
+MM_PER_UNIT = {"m": 1000.0, "cm": 10.0, "mm": 1.0}
 REPORT_VERSION = 1
 
 
@@ -59,11 +64,13 @@ class CloudBuilder:
         self.frames_done = 0
         self.points_detected = 0
         self._laser_off = {f.index: f for f in scan.laser_off}
+        self._laser_off_at = {_angle_key(f.angle_deg): f for f in scan.laser_off}
 
     def background(self, frame):
-        """The laser-off frame taken at the same turntable step (same index): ambient light and the
-        object's own colour, subtracted before detection. None when the scan has none for it."""
-        off = self._laser_off.get(frame.index)
+        """The laser-off frame taken at the same turntable step (same angle, else same index):
+        ambient light and the object's own colour, subtracted before detection. None when the scan
+        has none for it. With several lasers, one laser-off frame serves every laser of its step."""
+        off = self._laser_off_at.get(_angle_key(frame.angle_deg)) or self._laser_off.get(frame.index)
         if off is None:
             return None
         with self.timer.stage("decode"):
@@ -93,7 +100,7 @@ class CloudBuilder:
     def load(self, frame) -> np.ndarray:
         """The frame's pixels from disk (checked against the scan's image size)."""
         cam = self.scan.camera
-        return read_frame(self.scan.frame_path(frame), cam.width, cam.height, self.scan.encoding)
+        return read_frame(self.scan.frame_path(frame), cam.width, cam.height, self.scan.encoding, self.scan.orient)
 
     def read_and_add(self, frame) -> int:
         with self.timer.stage("decode"):
@@ -129,6 +136,10 @@ class CloudBuilder:
             return Cloud()
         cols = list(zip(*self._parts))
         return Cloud(*(np.concatenate(c) for c in cols))
+
+
+def _angle_key(angle_deg: float) -> float:
+    return round(float(angle_deg) % 360.0, 6)
 
 
 class LocalGap:
@@ -172,6 +183,42 @@ def sampling_distances(c: Cloud, scan: Scan, image_skip: int = 1) -> tuple[float
         return along, 2.0 * along
     radial = axial_radial(c.points, scan.turntable)[1]
     return float(max(along, np.median(radial) * step)), float(2.0 * max(along, np.percentile(radial, 95) * step))
+
+
+def laser_consistency(c: Cloud, normals: np.ndarray, units: str = "m") -> dict | None:
+    """How well two lasers' clouds agree ("mesh inside mesh" when a laser plane is off).
+
+    From each laser's points to the other laser's nearest point (both directions pooled): the
+    nearest-neighbour distance, and its component along that neighbour's surface normal (the gap
+    between the two surfaces, free of the spacing between stripes); median and 95th percentile, in
+    mm. Warns when the median surface gap exceeds LASER_CONSISTENCY_WARN_RATIO x the point spacing
+    along a stripe (the median nearest-neighbour distance within one laser's cloud). None with fewer
+    than two lasers' points.
+    """
+    from scipy.spatial import cKDTree
+    ids = [int(i) for i in np.unique(c.laser_id)]
+    if len(ids) < 2:
+        return None
+    sel = [np.flatnonzero(c.laser_id == i) for i in ids[:2]]
+    nn, gap = [], []
+    for a, b in ((sel[0], sel[1]), (sel[1], sel[0])):
+        d, j = cKDTree(c.points[b]).query(c.points[a], k=1)
+        nn.append(d)
+        gap.append(np.abs(np.einsum("ij,ij->i", c.points[a] - c.points[b[j]], normals[b[j]])))
+    nn, gap = np.concatenate(nn), np.concatenate(gap)
+    spacing = float(np.median([cloudmod.mean_spacing(c.points[i]) for i in sel]))
+    mm = MM_PER_UNIT.get(units)
+    stats = {"nn_median": float(np.median(nn)), "nn_p95": float(np.percentile(nn, 95)),
+             "gap_median": float(np.median(gap)), "gap_p95": float(np.percentile(gap, 95)), "spacing": spacing}
+    ratio = stats["gap_median"] / spacing if spacing > 0 else float("inf")
+    out = {"lasers": ids[:2], "points": {str(i): int(len(k)) for i, k in zip(ids, sel)}, "units": units,
+           **stats, **{f"{k}_mm": (v * mm if mm else None) for k, v in stats.items()},
+           "gap_to_spacing": ratio, "warn_ratio": LASER_CONSISTENCY_WARN_RATIO, "warning": None}
+    if ratio > LASER_CONSISTENCY_WARN_RATIO:
+        out["warning"] = (f"the two lasers' surfaces lie {stats['gap_median']:.4g} {units} apart (median), "
+                          f"{ratio:.1f} point spacings: a laser plane's calibration is off, so the lasers see two "
+                          "offset surfaces (\"mesh inside mesh\"); recalibrate the lasers")
+    return out
 
 
 def clean_cloud(c: Cloud, settings: dict, scale: float, link: float | None = None) -> tuple[Cloud, dict]:
@@ -248,6 +295,9 @@ def reconstruct(source, preset: dict, out_dir=None, truth_path=None, progress_st
     with timer.stage("normals"):
         normals = cloudmod.oriented_normals(cloud.points, cloud.viewpoints, k=int(settings.get("normal_k", 16)),
                                             radius=float(settings.get("normal_radius", 1.5)) * scale)
+    with timer.stage("lasers"):
+        consistency = laser_consistency(cloud, normals, scan.units)
+    extra = {**({"laser_consistency": consistency} if consistency else {}), **(extra or {})}
     if until == "cloud":
         with timer.stage("write"):
             outputs = _write_clouds(cloud, normals, out_dir)
@@ -272,9 +322,16 @@ def reconstruct(source, preset: dict, out_dir=None, truth_path=None, progress_st
 
 
 def _write_clouds(cloud: Cloud, normals, out_dir: Path) -> dict:
+    """The merged cloud (PLY, PCD) with a laser id per point, and with several lasers one PLY per laser."""
     attrs = {"confidence": cloud.confidence, "laser_id": cloud.laser_id, "frame": cloud.frame}
-    return {"cloud": write_cloud(cloud.points, out_dir / "cloud.ply", normals, **attrs).name,
-            "cloud_pcd": write_cloud(cloud.points, out_dir / "cloud.pcd", normals, **attrs).name}
+    out = {"cloud": write_cloud(cloud.points, out_dir / "cloud.ply", normals, **attrs).name,
+           "cloud_pcd": write_cloud(cloud.points, out_dir / "cloud.pcd", normals, **attrs).name}
+    ids = np.unique(cloud.laser_id)
+    for i in ids if len(ids) > 1 else ():
+        keep = cloud.laser_id == i
+        out[f"cloud_laser_{int(i)}"] = write_cloud(cloud.points[keep], out_dir / f"cloud_laser_{int(i)}.ply", normals[keep],
+                                                   **{k: v[keep] for k, v in attrs.items()}).name
+    return out
 
 
 def write_meshes(mesh: TriMesh, out_dir: Path) -> dict:

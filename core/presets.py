@@ -36,6 +36,7 @@ SCHEMA = {
         "ambient": (float, 0.0, 10.0),
         "albedo": (float, 0.01, 1.0),
         "turntable_margin": (float, 1.0, 5.0),
+        "lasers": (int, 1, 2),  # 2: a second laser on the other side of the camera (raycast engine)
     },
     "reconstruct": {
         "detector": (str, ("subpixel", "report2020")),

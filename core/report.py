@@ -120,6 +120,21 @@ def render_html(report: dict, figures: list[tuple[str, str]]) -> str:
         parts.append("<p>No ground truth given: accuracy not measured.</p>")
     for title, png in figures:
         parts.append(f"<h2>{html.escape(title)}</h2><img alt='{html.escape(title)}' src='data:image/png;base64,{png}'>")
+    lc = report.get("laser_consistency")
+    if lc:
+        parts.append("<h2>Two-laser consistency</h2>")
+        if lc.get("warning"):
+            parts.append(f"<p style='color:#cc3311'><b>Warning:</b> {html.escape(lc['warning'])}</p>")
+        else:
+            parts.append("<p>The two lasers' surfaces agree (median gap within "
+                         f"{lc['warn_ratio']:g} point spacings).</p>")
+        parts.append(_table([("lasers", lc["lasers"]), ("points per laser", lc["points"]),
+                             ("median nearest-neighbour distance (mm)", _fmt(lc["nn_median_mm"])),
+                             ("95th percentile nearest-neighbour distance (mm)", _fmt(lc["nn_p95_mm"])),
+                             ("median surface gap along the normal (mm)", _fmt(lc["gap_median_mm"])),
+                             ("95th percentile surface gap (mm)", _fmt(lc["gap_p95_mm"])),
+                             ("point spacing along a stripe (mm)", _fmt(lc["spacing_mm"])),
+                             ("median gap / spacing", _fmt(lc["gap_to_spacing"]))]))
     parts.append("<h2>Points</h2>" + _table(report["points"].items()))
     parts.append("<h2>Stage timings (s)</h2>" + _table(report["timings_s"].items()))
     parts.append("<h2>Scans</h2>" + _table((s["dir"], f"{s['frames']} frames, {s['image'][0]}x{s['image'][1]}, "

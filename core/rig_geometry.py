@@ -7,7 +7,9 @@ its bounding cylinder has radius r and height h.
 Layout (turntable frame): the camera looks at the object's centre from azimuth -Y, raised by
 `camera_elevation_deg`; the laser sits at the same distance and height, turned `laser_angle_deg`
 about the axis, and fans a vertical sheet of light that contains the turntable axis (as in
-FabScan and Ciclop), so each frame measures one profile of the object.
+FabScan and Ciclop), so each frame measures one profile of the object. With `lasers: 2` a second
+laser sits at the mirror position (turned -laser_angle_deg), as on FabScanPi and Ciclop: laser 0
+lights the stripe seen in the right half of the image, laser 1 the one in the left half.
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ class RigGeometry:
     focal_mm: float
     sensor_mm: float
     turntable_disc_radius: float
+    lasers: tuple = ()  # every laser of the rig (laser 0 first); the Blender rig places `laser` only
 
 
 def look_at_cv(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
@@ -72,11 +75,7 @@ def build_rig(radius: float, height: float, image_w: int, image_h: int, rig: dic
     camera = Camera(image_w, image_h, fx, fx, cx, cy, (0.0,) * 5, look_at_cv(eye, centre))
 
     a = math.radians(float(rig.get("laser_angle_deg", 30.0)))
-    rz = np.array([[math.cos(a), -math.sin(a), 0], [math.sin(a), math.cos(a), 0], [0, 0, 1]])
-    lpos = centre + rz @ (eye - centre)
-    shine = (centre - lpos) / np.linalg.norm(centre - lpos)
-    lx = np.cross(shine, UP)
-    lx = lx / np.linalg.norm(lx)  # sheet normal (horizontal)
+    lpos, lx, shine = _laser_at(eye, centre, a)
     lz = -shine
     ly = np.cross(lz, lx)
     lm = np.eye(4)
@@ -93,6 +92,21 @@ def build_rig(radius: float, height: float, image_w: int, image_h: int, rig: dic
     # P rho cos(theta) / (4 pi^2 d^2) (measured); laser_irradiance E sets P = 4 pi d^2 E.
     power = 4.0 * math.pi * dist ** 2 * float(rig.get("laser_irradiance", 6.0))
     laser = Laser(0, lpos, lx, (1.0, 0.0, 0.0), 650.0)
+    lasers = (laser,)
+    if int(rig.get("lasers", 1)) == 2:
+        lpos1, lx1, _ = _laser_at(eye, centre, -a)
+        lasers = (laser, Laser(1, lpos1, lx1, (1.0, 0.0, 0.0), 650.0))
     tmargin = float(rig.get("turntable_margin", 1.3))
     turntable = Turntable(radius=radius * tmargin, height=height * tmargin)
-    return RigGeometry(camera, laser, turntable, lm, spot, scale_x, power, focal, sensor, radius * tmargin)
+    return RigGeometry(camera, laser, turntable, lm, spot, scale_x, power, focal, sensor, radius * tmargin, lasers)
+
+
+def _laser_at(eye: np.ndarray, centre: np.ndarray, angle_rad: float):
+    """Position, sheet normal (horizontal) and shine direction of a laser at the camera's distance
+    and height, turned angle_rad about the turntable axis from the camera, aimed at the centre."""
+    rz = np.array([[math.cos(angle_rad), -math.sin(angle_rad), 0], [math.sin(angle_rad), math.cos(angle_rad), 0],
+                   [0, 0, 1]])
+    lpos = centre + rz @ (eye - centre)
+    shine = (centre - lpos) / np.linalg.norm(centre - lpos)
+    lx = np.cross(shine, UP)
+    return lpos, lx / np.linalg.norm(lx), shine

@@ -12,6 +12,9 @@ Conventions
 - Angles: at frame angle a (degrees) the turntable has turned the object by +a about +Z (right hand
   rule, counter-clockwise seen from above). Reconstruction rotates points back by -a.
 - Laser planes: points x with dot(normal, x - point) == 0, in the turntable frame.
+- Orientation: `image.orient` lists operations ("transpose", "hflip", "vflip", applied in order)
+  that turn each stored frame into the image the intrinsics describe (a real scanner's raw frames,
+  e.g. FabScanPi's rotated camera); width and height are those of the turned image.
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ VERSION = 1
 SUPPORTED_VERSIONS = (1,)
 SCAN_JSON = "scan.json"
 ENCODINGS = ("linear", "srgb")
+ORIENT_OPS = ("transpose", "hflip", "vflip")
 FRAME_DIR = "frames"
 
 
@@ -97,6 +101,7 @@ class Scan:
     truth: dict | None = None
     source: dict = field(default_factory=dict)
     root: Path | None = None
+    orient: tuple = ()  # image.orient: operations turning a stored frame into the calibrated image
 
     def frame_path(self, frame: Frame) -> Path:
         return Path(self.root or ".") / frame.file
@@ -108,9 +113,11 @@ class Scan:
         raise KeyError(laser_id)
 
 
-def turntable_frames(n: int, laser_off: bool = False) -> tuple[list, list]:
-    """Frames of one even turn in n steps (laser 0 on), and their laser-off partners if asked."""
-    frames = [Frame(i, frame_name(i), 360.0 * i / n, 0) for i in range(n)]
+def turntable_frames(n: int, laser_off: bool = False, lasers=(0,)) -> tuple[list, list]:
+    """Frames of one even turn in n steps, laser by laser (laser k's frame of step i has index
+    k * n + i, one laser on at a time), and one laser-off partner per step if asked."""
+    frames = [Frame(k * n + i, frame_name(k * n + i), 360.0 * i / n, lid)
+              for k, lid in enumerate(lasers) for i in range(n)]
     off = [Frame(i, frame_name(i, False), 360.0 * i / n, None) for i in range(n)] if laser_off else []
     return frames, off
 
@@ -146,7 +153,8 @@ def scan_to_dict(scan: Scan) -> dict:
         "format": FORMAT,
         "version": VERSION,
         "units": scan.units,
-        "image": {"width": cam.width, "height": cam.height, "encoding": scan.encoding},
+        "image": {"width": cam.width, "height": cam.height, "encoding": scan.encoding,
+                  **({"orient": list(scan.orient)} if scan.orient else {})},
         "camera": {
             "fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy,
             "distortion": list(map(float, cam.distortion)),
@@ -287,6 +295,10 @@ def scan_from_dict(data, path) -> Scan:
     encoding = r.get(image, "encoding", "image", "str", default="linear")
     if encoding not in ENCODINGS:
         raise InputError(f"expected one of {list(ENCODINGS)}, found {encoding!r}", path, "image.encoding")
+    orient = r.get(image, "orient", "image", "list", default=[])
+    bad = [op for op in orient if op not in ORIENT_OPS]
+    if bad:
+        raise InputError(f"expected operations from {list(ORIENT_OPS)}, found {bad}", path, "image.orient")
 
     c = r.get(data, "camera", "")
     fx, fy = r.get(c, "fx", "camera", "number"), r.get(c, "fy", "camera", "number")
@@ -372,5 +384,5 @@ def scan_from_dict(data, path) -> Scan:
         render=r.get(data, "render", "", default={}) or {},
         truth=r.get(data, "truth", "", default=None),
         source=r.get(data, "source", "", default={}) or {},
-        root=Path(path).parent,
+        root=Path(path).parent, orient=tuple(orient),
     )

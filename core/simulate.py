@@ -50,8 +50,9 @@ def simulate_scan(mesh: TriMesh, out_dir, preset: dict, settings: RaycastSetting
     n = int(preset["capture"].get("frames", 400))
     scan_dir = out_dir / f"scan_{pose_index:02d}"
     (scan_dir / FRAME_DIR).mkdir(parents=True, exist_ok=True)
-    frames, off = turntable_frames(n, bool(preset["capture"].get("laser_off")))
-    scan = Scan(camera=geo.camera, lasers=[geo.laser], turntable=geo.turntable, frames=frames, laser_off=off,
+    lasers = list(geo.lasers or (geo.laser,))
+    frames, off = turntable_frames(n, bool(preset["capture"].get("laser_off")), [l.id for l in lasers])
+    scan = Scan(camera=geo.camera, lasers=lasers, turntable=geo.turntable, frames=frames, laser_off=off,
                 encoding="linear", units="m",
                 render={"engine": "raycast", "stripe_sigma_px": settings.stripe_sigma_px, "peak": settings.peak,
                         "noise": settings.noise, "seed": settings.seed, "preset": preset.get("name")},
@@ -62,11 +63,13 @@ def simulate_scan(mesh: TriMesh, out_dir, preset: dict, settings: RaycastSetting
     save_scan(scan, scan_dir)
     renderer = RaycastRenderer(placed, scan, settings)
     prog = Progress(n, "frame", progress_stream, every=max(1, n // 10))
-    for i, f in enumerate(frames):
-        for fr, on in ((f, True), *(((off[i], False),) if off else ())):
+    steps = [[f for f in frames if f.index % n == i] + (off[i:i + 1] if off else []) for i in range(n)]
+    for step in steps:
+        for fr in step:
             path = scan.frame_path(fr)
             if not (resume and path.exists()):
-                img, _ = renderer.render(fr.angle_deg, 0, laser_on=on, frame_index=fr.index)
+                on = fr.laser_id is not None
+                img, _ = renderer.render(fr.angle_deg, fr.laser_id if on else 0, laser_on=on, frame_index=fr.index)
                 write_frame(path, img)
         prog.step()
     return scan
