@@ -78,6 +78,21 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--mesh", required=True, type=Path, help="reconstructed mesh")
     e.add_argument("--json", type=Path, help="also write the numbers to this JSON file")
 
+    im = sub.add_parser("import-scan", help="reconstruct a capture of a real FabScanPi or Horus/Ciclop scanner")
+    im.add_argument("src", metavar="SRC", type=Path, help="capture folder: frames and the scanner's config/calibration")
+    im.add_argument("--from", dest="scanner", required=True, choices=("fabscan", "horus"), help="the scanner that made it")
+    im.add_argument("--out", required=True, type=Path, help="result directory: scan_00/scan.json, cloud, mesh, report")
+    im.add_argument("--config", type=Path, help="the config/calibration JSON, when it is not in SRC")
+    im.add_argument("--preset", default="default", help="preset whose reconstruct settings to use")
+    im.add_argument("--truth", type=Path, help="ground-truth mesh to evaluate against (in metres, turntable frame)")
+    im.add_argument("--no-reconstruct", action="store_true", help="only write scan_00/scan.json")
+    _reconstruct_flags(im)
+
+    ex = sub.add_parser("export-scan", help="write a scan directory as a FabScanPi or Horus capture (frames + config)")
+    ex.add_argument("scan_dir", metavar="SCAN_DIR", type=Path, help="a scan directory (scan.json) or a result holding scan_00/")
+    ex.add_argument("--to", required=True, choices=("fabscan", "horus"), help="the format to write")
+    ex.add_argument("--out", required=True, type=Path, help="capture folder to write")
+
     sub.add_parser("presets", help="list the presets")
     return p
 
@@ -197,6 +212,25 @@ def run(argv) -> int:
             rows = compare_presets(objects, presets, args.out, capture, progress_stream=sys.stderr, table=args.table)
             print(markdown_table(rows))
             return EXIT_FLAGGED if any(r["passes_report_rule"] is False for r in rows) else EXIT_OK
+        if args.command == "import-scan":
+            from ..core import fabscan, horus
+            scan = {"fabscan": fabscan, "horus": horus}[args.scanner].import_capture(args.src, args.out, args.config)
+            if args.no_reconstruct:
+                print(f"scan.json in {scan.root}: {len(scan.frames)} frames, {len(scan.lasers)} laser(s)")
+                return EXIT_OK
+            from ..core.pipeline import reconstruct
+            report = reconstruct(args.out, _preset(args), truth_path=args.truth, progress_stream=sys.stderr)
+            if (report.get("laser_consistency") or {}).get("warning"):
+                print(f"turntable-scanner: warning: {report['laser_consistency']['warning']}", file=sys.stderr)
+            return _done(report, args.out, args.csv)
+        if args.command == "export-scan":
+            from ..core import fabscan, horus
+            from ..core.pipeline import find_scans
+            from ..core.scan_format import load_scan
+            scans = find_scans(args.scan_dir)
+            out = {"fabscan": fabscan, "horus": horus}[args.to].export_capture(load_scan(scans[0]), args.out)
+            print(f"{args.to} capture of {scans[0]} in {out}")
+            return EXIT_OK
         if args.command == "scan":
             preset = _preset(args)
             from .capture import scan_file
