@@ -34,3 +34,21 @@ def tiny_preset():
     """The quick preset at a tiny image size and frame count, for fast end-to-end tests."""
     from turntable_scanner.core.presets import load_preset, with_overrides
     return with_overrides(load_preset("quick"), **{"capture.frames": 60, "capture.resolution_percent": 20})
+
+
+@pytest.fixture(scope="session")
+def two_laser_scan(tmp_path_factory):
+    """A simulated two-laser scan of a sphere (60 steps x 2 lasers, 384x216) and the report of its
+    reconstruction, shared by the FabScanPi/Horus round-trip tests (they only read it)."""
+    from turntable_scanner.core.mesh_io import TriMesh
+    from turntable_scanner.core.pipeline import reconstruct
+    from turntable_scanner.core.presets import load_preset, with_overrides
+    from turntable_scanner.core.raycast_render import RaycastSettings
+    from turntable_scanner.core.simulate import simulate_scan
+    import open3d as o3d
+    d = tmp_path_factory.mktemp("two_laser")
+    preset = with_overrides(load_preset("quick"), **{"capture.frames": 60, "capture.resolution_percent": 20,
+                                                     "rig.lasers": 2})
+    mesh = TriMesh.from_open3d(o3d.geometry.TriangleMesh.create_sphere(radius=0.1, resolution=24))
+    simulate_scan(mesh, d, preset, RaycastSettings(noise=2 / 255), object_name="sphere")
+    return d, reconstruct(d, preset)
