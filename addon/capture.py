@@ -180,6 +180,10 @@ def scan_file(mesh_spec: str, out_dir, preset: dict, resume: bool = False, progr
     extra = {"input": check}
     if preset["capture"].get("engine") == "raycast":
         return _raycast_scan(mesh, name, out_dir, preset, resume, progress_stream, reconstruct, check["units"], extra)
+    if int(preset["rig"].get("lasers", 1)) > 1:
+        from ..core.errors import InputError
+        raise InputError("two lasers are simulated by the raycast engine only (--engine raycast); the "
+                         "Blender rig has one laser", preset.get("name"), "rig.lasers")
     scene = reset_scene()
     ob = (rigmod.mesh_object_from_file("suzanne", up=up) if mesh_spec.lower() == "suzanne"
           else rigmod.object_from_trimesh(mesh, name))

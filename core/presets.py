@@ -39,6 +39,7 @@ SCHEMA = {
         "albedo": (float, 0.01, 1.0),
         "turntable_margin": (float, 1.0, 5.0),
         "laser_color": (list, 3, 0.0, 1.0),  # linear RGB of the laser (the detector weighs channels by it)
+        "lasers": (int, 1, 2),  # 2: a second laser on the other side of the camera (raycast engine)
     },
     "reconstruct": {
         "detector": (str, ("subpixel", "report2020")),

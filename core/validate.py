@@ -261,17 +261,22 @@ def check_frames(scan) -> None:
             raise InputError(f"frame index {missing[0] if missing else cur.index} is missing from the sequence "
                              f"(after frame {prev.index} comes {cur.index}); expected consecutive indices, one "
                              "frame per turntable step", path, "frames")
-    if len(frames) > 1:
-        steps = np.diff([f.angle_deg for f in frames])
+    # each laser's frames (listed laser by laser) make one turn in even steps
+    for laser_id in dict.fromkeys(f.laser_id for f in frames):
+        pos = [i for i, f in enumerate(frames) if f.laser_id == laser_id]
+        if len(pos) < 2:
+            continue
+        steps = np.diff([frames[i].angle_deg for i in pos])
         step = float(np.median(steps))
         if step <= 0:
             raise InputError("frame angles do not increase: frames are out of order", path, "frames")
-        for i, s in enumerate(steps):
+        for j, s in enumerate(steps):
             if s <= 0 or abs(s - step) > 0.01 * abs(step) + 1e-9:
-                f = frames[i + 1]
-                raise InputError(f"frame {f.index} is at {f.angle_deg:g} degrees, {s:g} after frame {frames[i].index}; "
-                                 f"expected {frames[i].angle_deg + step:g} (even steps of {step:g} degrees): the "
-                                 "frames are out of order or one is missing", path, f"frames[{i + 1}].angle_deg")
+                prev, i = frames[pos[j]], pos[j + 1]
+                f = frames[i]
+                raise InputError(f"frame {f.index} is at {f.angle_deg:g} degrees, {s:g} after frame {prev.index}; "
+                                 f"expected {prev.angle_deg + step:g} (even steps of {step:g} degrees): the "
+                                 "frames are out of order or one is missing", path, f"frames[{i}].angle_deg")
     cam = scan.camera
     for f in [*frames, *scan.laser_off]:
         fp = scan.frame_path(f)
@@ -280,9 +285,11 @@ def check_frames(scan) -> None:
             w, h, ch, dtype = frame_header(fp)
         except InputError as exc:
             raise InputError(f"{kind} {f.index}: {exc}") from None
+        if list(getattr(scan, "orient", ()) or ()).count("transpose") % 2:
+            w, h = h, w  # image.orient turns the stored frame before use
         if (w, h) != (cam.width, cam.height):
-            raise InputError(f"{kind} {f.index} is {w}x{h} pixels; expected {cam.width}x{cam.height} "
-                             "(scan.json image.width x image.height)", fp)
+            raise InputError(f"{kind} {f.index} is {w}x{h} pixels (after image.orient); expected "
+                             f"{cam.width}x{cam.height} (scan.json image.width x image.height)", fp)
         if ch not in (1, 3, 4):
             raise InputError(f"{kind} {f.index} has {ch} channels; expected RGB (or grey)", fp)
         if dtype not in ("uint8", "uint16", "float32", "float64"):
