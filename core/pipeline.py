@@ -70,15 +70,26 @@ class CloudBuilder:
         self._laser_off_at = {_angle_key(f.angle_deg): f for f in scan.laser_off}
         self.checks = FrameChecks(threshold=settings.get("threshold"))
 
-    def background(self, frame):
+    def background(self, frame, timer: StageTimer | None = None):
         """The laser-off frame taken at the same turntable step (same angle, else same index):
         ambient light and the object's own colour, subtracted before detection. None when the scan
         has none for it. With several lasers, one laser-off frame serves every laser of its step."""
         off = self._laser_off_at.get(_angle_key(frame.angle_deg)) or self._laser_off.get(frame.index)
         if off is None:
             return None
-        with self.timer.stage("decode"):
+        with (timer or self.timer).stage("decode"):
             return self.load(off)
+
+    def _color(self, frame):
+        return self.scan.laser(frame.laser_id).color if frame.laser_id is not None else (1.0, 0.0, 0.0)
+
+    def detect(self, frame, image: RawFrame, timer: StageTimer | None = None):
+        """The stripe points of one frame (laser-off frame subtracted); pure, so frames can be
+        detected in worker threads. `timer` collects that thread's stage times."""
+        timer = timer or self.timer
+        background = self.background(frame, timer)
+        with timer.stage("detect"):
+            return detect_frame(image, self.settings, background, self._color(frame))
 
     def add_frame(self, frame, image: RawFrame | np.ndarray) -> int:
         """Detect the stripe in one frame: as stored (RawFrame, from disk) or as linear float RGB
@@ -86,11 +97,11 @@ class CloudBuilder:
         batches (one vectorised pass over many frames). Returns the number of stripe points."""
         if not isinstance(image, RawFrame):
             image = RawFrame(np.asarray(image), 1.0)
-        background = self.background(frame)
-        with self.timer.stage("detect"):
-            color = self.scan.laser(frame.laser_id).color if frame.laser_id is not None else (1.0, 0.0, 0.0)
-            stripes = detect_frame(image, self.settings, background, color)
-            self.checks.frame(frame, self.scan.frame_path(frame), image, len(stripes), color)
+        return self._accept(frame, image, self.detect(frame, image))
+
+    def _accept(self, frame, image: RawFrame, stripes) -> int:
+        """Book one detected frame, in frame order: content checks, points pending triangulation."""
+        self.checks.frame(frame, self.scan.frame_path(frame), image, len(stripes), self._color(frame))
         self.points_detected += len(stripes)
         if len(stripes):
             self._pending.append((frame, stripes))
@@ -135,26 +146,36 @@ class CloudBuilder:
         return self.add_frame(frame, image)
 
     def read_and_add_all(self, frames, progress: Progress | None = None, workers: int = 2) -> None:
-        """Add frames from disk, decoding the next few in threads while this one is detected
-        (zlib and numpy release the GIL); at most 2 x workers frames are held at once."""
+        """Add frames from disk: `workers` threads read and detect the next frames (file reads,
+        zlib and numpy release the GIL) while this thread books them in order; at most
+        2 x workers frames are held at once. The decode and detect stage times are summed over
+        the threads; `wait` is the time this thread spent waiting for them."""
         from collections import deque
         from concurrent.futures import ThreadPoolExecutor
-        load = self.load
+
+        def work(f):
+            timer = StageTimer()
+            with timer.stage("decode"):
+                image = self.load(f)
+            return image, self.detect(f, image, timer), timer
+
         pending = deque()
         todo = iter(frames)
         with ThreadPoolExecutor(max_workers=workers) as pool:
             for f in todo:
-                pending.append((f, pool.submit(load, f)))
+                pending.append((f, pool.submit(work, f)))
                 if len(pending) >= 2 * workers:
                     break
             while pending:
                 frame, future = pending.popleft()
                 nxt = next(todo, None)
                 if nxt is not None:
-                    pending.append((nxt, pool.submit(load, nxt)))
-                with self.timer.stage("decode"):  # time spent waiting for a decoded frame
-                    image = future.result()
-                self.add_frame(frame, image)
+                    pending.append((nxt, pool.submit(work, nxt)))
+                with self.timer.stage("wait"):
+                    image, stripes, timer = future.result()
+                for name, seconds in timer.seconds.items():
+                    self.timer.add(name, seconds)
+                self._accept(frame, image, stripes)
                 if progress is not None:
                     progress.step()
 
