@@ -3,7 +3,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 PLATFORMS ?= linux-x64
 
-.PHONY: setup demo test extension compare meshers clean
+.PHONY: setup demo test extension compare meshers bench clean
 
 setup:
 	@bash tools/setup.sh
@@ -34,3 +34,10 @@ compare: setup
 meshers: setup
 	$(BIN)/turntable-scanner compare $(MESHES) --out out/compare --presets default \
 		--meshers poisson grid ball_pivoting alpha --table meshers
+
+# The benchmark: Suzanne in 3 poses x 400 frames at 1152x648 (analytic renderer; rendered once into
+# out/bench/workload, about 10 minutes on 2 cores, then reused), reconstructed with default and
+# report-2020 in fresh processes; in-process frame cost; evaluate on 200k vertices vs 100k faces;
+# Eevee seconds per frame setting by setting. Writes out/bench/bench.json and bench.md.
+bench: setup
+	$(BIN)/turntable-scanner bench --out out/bench --eevee

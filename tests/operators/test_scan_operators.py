@@ -8,25 +8,8 @@ import pytest
 pytestmark = pytest.mark.render
 
 
-@pytest.fixture
-def registered():
-    from turntable_scanner.addon import registration
-    registration.register()
-    yield
-    registration.unregister()
-
-
-def _suzanne():
-    from turntable_scanner.addon.capture import reset_scene
-    from turntable_scanner.addon.rig import mesh_object_from_file
-    reset_scene()
-    ob = mesh_object_from_file("suzanne")
-    bpy.context.view_layer.objects.active = ob
-    return ob
-
-
-def test_create_rig_builds_its_collection(registered):
-    ob = _suzanne()
+def test_create_rig_builds_its_collection(registered, suzanne):
+    ob = suzanne()
     assert bpy.ops.scanner.create_rig() == {"FINISHED"}
     coll = bpy.data.collections["Turntable Scanner Rig"]
     names = {o.name for o in coll.objects}
@@ -43,9 +26,9 @@ def _tiny_settings(out):
     return s
 
 
-def test_scan_operator_matches_the_command_line(registered, tmp_path):
+def test_scan_operator_matches_the_command_line(registered, tmp_path, suzanne):
     from turntable_scanner.addon import cli
-    _suzanne()
+    suzanne()
     s = _tiny_settings(tmp_path / "ui")
     assert bpy.ops.scanner.scan() == {"FINISHED"}
     ui = json.loads((tmp_path / "ui/report.json").read_text())
@@ -54,18 +37,18 @@ def test_scan_operator_matches_the_command_line(registered, tmp_path):
     assert len(list((tmp_path / "ui/scan_00/frames").glob("*.tif"))) == 4
 
     # Resume (the panel's second button): frames on disk are reused; a plain Scan refuses to overwrite
-    _suzanne()
+    suzanne()
     _tiny_settings(tmp_path / "ui")
     (tmp_path / "ui/scan_00/frames/laser_0003.tif").unlink()
     assert bpy.ops.scanner.scan(resume=True) == {"FINISHED"}
     resumed = json.loads((tmp_path / "ui/report.json").read_text())
     assert (resumed["capture"]["frames_rendered"], resumed["capture"]["frames_reused"]) == (1, 3)
-    _suzanne()
+    suzanne()
     _tiny_settings(tmp_path / "ui")
     with pytest.raises(RuntimeError, match="already holds a scan"):
         bpy.ops.scanner.scan()
     # the default output is relative to the .blend file: refused while the file is unsaved
-    _suzanne()
+    suzanne()
     bpy.context.scene.turntable_scanner.output_dir = "//scan_result"
     with pytest.raises(RuntimeError, match="not saved"):
         bpy.ops.scanner.scan()

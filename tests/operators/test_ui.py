@@ -11,23 +11,6 @@ import pytest
 pytestmark = pytest.mark.render
 
 
-@pytest.fixture
-def registered():
-    from turntable_scanner.addon import registration
-    registration.register()
-    yield
-    registration.unregister()
-
-
-def _suzanne():
-    from turntable_scanner.addon.capture import reset_scene
-    from turntable_scanner.addon.rig import mesh_object_from_file
-    reset_scene()
-    ob = mesh_object_from_file("suzanne")
-    bpy.context.view_layer.objects.active = ob
-    return ob
-
-
 def _tiny(out, frames=6):
     s = bpy.context.scene.turntable_scanner
     s.preset, s.frames, s.resolution_percent, s.engine = "quick", frames, 10, "cycles"
@@ -35,10 +18,10 @@ def _tiny(out, frames=6):
     return s
 
 
-def test_every_panel_draws(registered):
+def test_every_panel_draws(registered, suzanne):
     from turntable_scanner.addon import panels
     from turntable_scanner.addon.panel_picture import record_panels
-    _suzanne()
+    suzanne()
     bpy.ops.scanner.create_rig()
     drawn = record_panels(bpy.context)
     assert [p.bl_label for p, _ in drawn] == [c.bl_label for c in panels.CLASSES]
@@ -46,8 +29,8 @@ def test_every_panel_draws(registered):
     assert {"Create Rig", "Scan", "Resume", "Reconstruct", "Evaluate", "Import Result", "Open Report"} <= labels
 
 
-def test_editing_a_setting_updates_the_rig(registered):
-    ob = _suzanne()
+def test_editing_a_setting_updates_the_rig(registered, suzanne):
+    ob = suzanne()
     s = bpy.context.scene.turntable_scanner
     assert bpy.ops.scanner.create_rig() == {"FINISHED"}
     assert "UNDO" in bpy.types.SCANNER_OT_create_rig.bl_options
@@ -83,11 +66,11 @@ def _cylinder(ob):
     return object_cylinder(ob)
 
 
-def test_presets_load_into_the_settings_and_user_presets_round_trip(registered, tmp_path, monkeypatch):
+def test_presets_load_into_the_settings_and_user_presets_round_trip(registered, tmp_path, monkeypatch, suzanne):
     from turntable_scanner.addon import user_presets
     from turntable_scanner.core.presets import available, load_preset
     monkeypatch.setattr(user_presets, "user_preset_dir", lambda create=False: tmp_path / "presets")
-    _suzanne()
+    suzanne()
     s = bpy.context.scene.turntable_scanner
     for name in available():  # what a loaded preset runs is the preset (every key it gives)
         s.preset = name
@@ -117,18 +100,18 @@ def test_presets_load_into_the_settings_and_user_presets_round_trip(registered, 
         bpy.ops.scanner.load_preset(name="user:broken")
 
 
-def test_cancelled_scan_resumes_to_the_uninterrupted_result(registered, tmp_path):
+def test_cancelled_scan_resumes_to_the_uninterrupted_result(registered, tmp_path, suzanne):
     from turntable_scanner.addon.live_preview import PREVIEW
     from turntable_scanner.addon.scan_session import ScanSession
     # uninterrupted, through the operator (background mode: execute runs the ticks in a loop)
-    _suzanne()
+    suzanne()
     s = _tiny(tmp_path / "whole")
     assert bpy.ops.scanner.scan() == {"FINISHED"}
     whole = json.loads((tmp_path / "whole/report.json").read_text())
     assert s.forward_pct == pytest.approx(whole["accuracy"]["forward_pct"]) and not s.scan_running
 
     # the modal operator's per-tick function, cancelled after 2 frames, live preview on
-    ob = _suzanne()
+    ob = suzanne()
     s = _tiny(tmp_path / "cut")
     session = ScanSession(bpy.context.scene, ob, tmp_path / "cut", s.preset_dict(), live_preview=True)
     counts = []
@@ -145,7 +128,7 @@ def test_cancelled_scan_resumes_to_the_uninterrupted_result(registered, tmp_path
     assert bpy.data.objects[PREVIEW].parent.name == "Scanner Turntable"
 
     # Resume (the panel's button) renders the 4 missing frames and gives the same result
-    _suzanne()
+    suzanne()
     _tiny(tmp_path / "cut")
     assert bpy.ops.scanner.scan(resume=True) == {"FINISHED"}
     resumed = json.loads((tmp_path / "cut/report.json").read_text())
@@ -194,7 +177,7 @@ def test_cancelled_scan_resumes_to_the_uninterrupted_result(registered, tmp_path
 
 
 def test_reconstruct_and_evaluate_operators_match_the_command_line_functions(registered, tmp_path, icosphere,
-                                                                                tiny_preset):
+                                                                                tiny_preset, suzanne):
     from turntable_scanner.core.evaluate import evaluate
     from turntable_scanner.core.mesh_io import read_mesh
     from turntable_scanner.core.pipeline import reconstruct
@@ -202,7 +185,7 @@ def test_reconstruct_and_evaluate_operators_match_the_command_line_functions(reg
     from turntable_scanner.core.simulate import simulate_scan
     simulate_scan(icosphere, tmp_path / "a", tiny_preset, RaycastSettings(noise=2 / 255), object_name="sphere")
     shutil.copytree(tmp_path / "a", tmp_path / "b")
-    _suzanne()
+    suzanne()
     s = bpy.context.scene.turntable_scanner
     s.preset = "quick"
     s.frames, s.resolution_percent, s.mesher = 60, 20, "grid"
