@@ -30,7 +30,7 @@ class ScanJob:
     """One pose of one object: rig built, scan.json written, frames rendered by step()."""
 
     def __init__(self, scene, ob, out_dir, preset: dict, resume: bool = False, pose_index: int = 0,
-                 progress_stream=None, object_name: str | None = None):
+                 progress_stream=None, object_name: str | None = None, truth_pose=None, pose_info: dict | None = None):
         self.scene, self.ob, self.preset = scene, ob, preset
         self.out_dir = Path(out_dir)
         self.scan_dir = self.out_dir / f"scan_{pose_index:02d}"
@@ -45,12 +45,15 @@ class ScanJob:
                   "blender": bpy.app.version_string, "preset": preset.get("name")}
         self.scan = Scan(camera=self.geo.camera, lasers=[self.geo.laser], turntable=self.geo.turntable,
                          frames=frames, laser_off=off, encoding="linear", units="m", render=render,
-                         truth={"mesh": "../truth.ply", "pose": np.eye(4).tolist()},
-                         source={"object": object_name or ob.name}, root=self.scan_dir)
+                         truth={"mesh": "../truth.ply",
+                                "pose": (np.eye(4) if truth_pose is None else np.asarray(truth_pose)).tolist()},
+                         source={"object": object_name or ob.name, **({"pose": pose_info} if pose_info else {})},
+                         root=self.scan_dir)
         check_output(self.scan, resume)
         self.out_dir.mkdir(parents=True, exist_ok=True)
         (self.scan_dir / FRAME_DIR).mkdir(parents=True, exist_ok=True)
-        self._write_truth()
+        if pose_index == 0:  # truth.ply is in the first pose's frame
+            self._write_truth()
         save_scan(self.scan, self.scan_dir)
         self.builder = pipeline.CloudBuilder(self.scan, preset["reconstruct"], self.timer)
         self.index = 0
@@ -164,12 +167,20 @@ def reset_scene():
 
 
 def scan_file(mesh_spec: str, out_dir, preset: dict, resume: bool = False, progress_stream=None,
-              reconstruct: bool = True, up: str = "+Z") -> dict:
-    """Headless scan of a mesh file (or 'suzanne'): new scene, rig, frames, reconstruction, report."""
+              reconstruct: bool = True, up: str = "+Z", poses="1", pose_seed: int = 0,
+              registration: dict | None = None) -> dict:
+    """Headless scan of a mesh file (or 'suzanne'): new scene, rig, frames, reconstruction, report.
+
+    `poses` as `scan --poses` (core.poses): each pose turns and places the object before its turn."""
     out_dir = Path(out_dir).resolve()
     name = "suzanne" if mesh_spec.lower() == "suzanne" else Path(mesh_spec).stem
     if preset["capture"].get("engine") == "raycast":
-        return _raycast_scan(mesh_spec, name, out_dir, preset, resume, progress_stream, reconstruct, up)
+        return _raycast_scan(mesh_spec, name, out_dir, preset, resume, progress_stream, reconstruct, up,
+                             poses, pose_seed, registration)
+    from ..core.poses import parse_spec
+    if parse_spec(poses) != []:
+        return _blender_poses(mesh_spec, name, out_dir, preset, resume, progress_stream, reconstruct, up,
+                              poses, pose_seed, registration)
     scene = reset_scene()
     ob = rigmod.mesh_object_from_file(mesh_spec, up=up)
     job = ScanJob(scene, ob, out_dir, preset, resume=resume, progress_stream=progress_stream, object_name=name)
@@ -177,6 +188,35 @@ def scan_file(mesh_spec: str, out_dir, preset: dict, resume: bool = False, progr
     if not reconstruct:
         return {"scan_dir": str(job.scan_dir)}
     return job.reconstruct(progress_stream)
+
+
+def _blender_poses(mesh_spec, name, out_dir, preset, resume, progress_stream, reconstruct, up, poses, seed, registration):
+    """Several poses with Blender: the object's matrix is set to each planned placement before its turn."""
+    from mathutils import Matrix
+
+    from ..core.poses import plan_poses, truth_pose
+    from ..core.scannable import pose_coverage
+    scene = reset_scene()
+    ob = rigmod.mesh_object_from_file(mesh_spec, up=up)
+    base = np.array(ob.matrix_world)
+    plan = plan_poses(TriMesh(*rigmod.mesh_arrays(ob)), poses, seed, coverage=pose_coverage(preset))
+    jobs, capture = [], []
+    for pose in plan:
+        if pose.index:
+            rigmod.set_turntable_angle(0.0)
+            bpy.context.view_layer.update()  # the turntable (the object's parent) back at 0 first
+        ob.matrix_world = Matrix(pose.placement.tolist()) @ Matrix(base.tolist())
+        job = ScanJob(scene, ob, out_dir, preset, resume=resume, pose_index=pose.index, progress_stream=progress_stream,
+                      object_name=name, truth_pose=truth_pose(plan, pose.index), pose_info=pose.scan_info())
+        job.run()
+        jobs.append(job)
+        capture.append({"scan": job.scan_dir.name, "frames_rendered": job.rendered, "frames_reused": job.reused,
+                        "seconds_per_frame": round(float(np.mean(job.render_seconds)), 3) if job.render_seconds else None})
+    if not reconstruct:
+        return {"scan_dir": str(jobs[0].scan_dir)}
+    return pipeline.reconstruct(out_dir, preset, out_dir=out_dir, progress_stream=progress_stream,
+                                extra={"capture": {"engine": scene.render.engine, "poses": capture}},
+                                registration=registration)
 
 
 def load_trimesh(mesh_spec: str, up: str = "+Z") -> TriMesh:
@@ -190,13 +230,20 @@ def load_trimesh(mesh_spec: str, up: str = "+Z") -> TriMesh:
     return mesh
 
 
-def _raycast_scan(mesh_spec, name, out_dir, preset, resume, progress_stream, reconstruct, up="+Z"):
+def _raycast_scan(mesh_spec, name, out_dir, preset, resume, progress_stream, reconstruct, up="+Z",
+                  poses="1", pose_seed: int = 0, registration: dict | None = None):
     """The analytic renderer (core.simulate) instead of Blender's: same scan contract, no GPU path."""
-    from ..core.simulate import simulate_scan
+    from ..core.simulate import simulate_poses, simulate_scan
     timer = StageTimer()
     mesh = load_trimesh(mesh_spec, up)
     with timer.stage("render"):
-        scan = simulate_scan(mesh, out_dir, preset, progress_stream=progress_stream, object_name=name, resume=resume)
+        if str(poses).strip() == "1":
+            scans = [simulate_scan(mesh, out_dir, preset, progress_stream=progress_stream, object_name=name, resume=resume)]
+        else:
+            scans = simulate_poses(mesh, out_dir, preset, poses, pose_seed, progress_stream=progress_stream,
+                                   object_name=name, resume=resume)
     if not reconstruct:
-        return {"scan_dir": str(scan.root)}
-    return pipeline.reconstruct(scan.root, preset, out_dir=out_dir, progress_stream=progress_stream, timer=timer)
+        return {"scan_dir": str(scans[0].root)}
+    source = scans[0].root if len(scans) == 1 else out_dir
+    return pipeline.reconstruct(source, preset, out_dir=out_dir, progress_stream=progress_stream, timer=timer,
+                                registration=registration)

@@ -41,6 +41,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also render a laser-off frame at every step (subtracted before detection)")
     s.add_argument("--resume", action="store_true", help="continue a scan in --out from the frames on disk")
     s.add_argument("--no-reconstruct", action="store_true", help="only render the frames and scan.json")
+    s.add_argument("--poses", default="1", metavar="SPEC",
+                   help="poses (turntable passes): 1, 2 (then upside down), 3 (then on its side), auto (each next "
+                        "pose shows most of what the earlier missed, at most 3), or the rotations of the later "
+                        "poses, e.g. x180,y90z30 (axis-angle terms applied left to right)")
+    s.add_argument("--pose-seed", type=int, default=0, help="seed of the poses' random in-plane turns (default 0)")
+    _registration_flags(s)
     s.add_argument("--heatmap", action="store_true",
                    help="also render heatmap.png (Blender, Eevee) of the result beside its ground truth, "
                         "with the colour scale, and put it in report.html")
@@ -52,6 +58,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--truth", type=Path, help="ground-truth mesh (default: DIR/truth.ply when present)")
     r.add_argument("--until", choices=("cloud", "mesh"), default="mesh",
                    help="stop after the point cloud (frames to clouds only), or go on to the mesh (default)")
+    _registration_flags(r)
     _reconstruct_flags(r)
 
     m = sub.add_parser("mesh", help="mesh a point cloud (PLY/PCD with normals) and evaluate it")
@@ -94,6 +101,20 @@ def _reconstruct_flags(p):
     g.add_argument("--csv", type=Path, help="append a row of results to this CSV file")
 
 
+def _registration_flags(p):
+    g = p.add_argument_group("multi-pose registration")
+    g.add_argument("--registration", choices=("nominal", "global"), default="nominal",
+                   help="nominal: start from each pose's recorded nominal rotation (default); global: FPFH + "
+                        "RANSAC with no prior")
+    g.add_argument("--registration-seed", type=int, default=0, help="RANSAC seed (default 0)")
+    g.add_argument("--strict-registration", action="store_true",
+                   help="fail (exit 2) when a pose's alignment is ambiguous or failed, instead of leaving it out")
+
+
+def _registration(args) -> dict:
+    return {"mode": args.registration, "strict": args.strict_registration, "seed": args.registration_seed}
+
+
 def _preset(args):
     from ..core.presets import load_preset, with_overrides
     preset = load_preset(args.preset)
@@ -115,6 +136,11 @@ def _preset(args):
 def _summary(report: dict, out: Path) -> str:
     lines = [f"Result in {out}"]
     acc = report.get("accuracy")
+    for p in (report.get("registration") or {}).get("poses", []):
+        err = (f", rotation error {p['rotation_error_deg']:.3f} deg, translation error {p['translation_error_pct_L']:.3f} % of L"
+               if "rotation_error_deg" in p else "")
+        lines.append(f"  pose {p['scan']}: {p['status']} ({p['method']}), fitness {p['fitness']:.3f}, "
+                     f"RMSE {p['rmse_pct_L']:.3f} % of L{err}{'; ' + p['message'] if p['message'] else ''}")
     if acc:
         lines.append(f"  accuracy (2 % of L = {acc['threshold']:.4g}): forward {acc['forward_pct']:.2f} %, "
                      f"backward {acc['backward_pct']:.2f} %, total {acc['total_pct']:.2f} %; "
@@ -147,7 +173,7 @@ def _done(report: dict, out: Path, csv_path) -> int:
 
 def _flagged(report: dict) -> bool:
     acc = report.get("accuracy")
-    return bool(acc) and not acc["passes_report_rule"]
+    return (bool(acc) and not acc["passes_report_rule"]) or bool((report.get("registration") or {}).get("excluded"))
 
 
 def run(argv) -> int:
@@ -175,7 +201,8 @@ def run(argv) -> int:
             return EXIT_FLAGGED if not acc["passes_report_rule"] else EXIT_OK
         if args.command == "reconstruct":
             from ..core.pipeline import reconstruct
-            report = reconstruct(args.dir, _preset(args), out_dir=args.out, truth_path=args.truth, until=args.until)
+            report = reconstruct(args.dir, _preset(args), out_dir=args.out, truth_path=args.truth, until=args.until,
+                                 registration=_registration(args))
             return _done(report, Path(args.out or args.dir), args.csv)
         if args.command == "mesh":
             from ..core.pipeline import mesh_cloud
@@ -201,7 +228,8 @@ def run(argv) -> int:
             preset = _preset(args)
             from .capture import scan_file
             report = scan_file(args.mesh, args.out, preset, resume=args.resume,
-                               reconstruct=not args.no_reconstruct, up=args.up)
+                               reconstruct=not args.no_reconstruct, up=args.up, poses=args.poses,
+                               pose_seed=args.pose_seed, registration=_registration(args))
             if args.no_reconstruct:
                 print(f"Frames and scan.json in {report['scan_dir']}")
                 return EXIT_OK

@@ -27,17 +27,29 @@ def point_to_mesh(points: np.ndarray, mesh: TriMesh) -> np.ndarray:
 
 def sample_faces(mesh: TriMesh, n: int, seed: int = 0) -> np.ndarray:
     """n points uniformly distributed over the mesh's area (area-weighted triangle choice)."""
+    return _sample_faces(mesh, n, seed)[0]
+
+
+def sample_faces_with_normals(mesh: TriMesh, n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """sample_faces (the same points) and the unit normal of the face each point lies on."""
+    pts, f = _sample_faces(mesh, n, seed)
+    tri = mesh.vertices[mesh.faces[f]]
+    nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    return pts, nrm / np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-300)
+
+
+def _sample_faces(mesh: TriMesh, n: int, seed: int):
     tri = mesh.vertices[mesh.faces]
     area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
     if len(tri) == 0 or area.sum() <= 0:
-        return np.zeros((0, 3))
+        return np.zeros((0, 3)), np.zeros(0, np.int64)
     rng = np.random.default_rng(seed)
     f = rng.choice(len(tri), size=n, p=area / area.sum())
     r1, r2 = rng.random(n), rng.random(n)
     s = np.sqrt(r1)
     w0, w1, w2 = 1 - s, s * (1 - r2), s * r2
     t = tri[f]
-    return w0[:, None] * t[:, 0] + w1[:, None] * t[:, 1] + w2[:, None] * t[:, 2]
+    return w0[:, None] * t[:, 0] + w1[:, None] * t[:, 1] + w2[:, None] * t[:, 2], f
 
 
 def _stats(d: np.ndarray, L: float) -> dict:
@@ -91,4 +103,6 @@ def evaluate(truth: TriMesh, recon: TriMesh, scannable: np.ndarray | None = None
     if scannable is not None and scannable.any():
         out["backward_scannable_pct"] = pct(bwd[scannable], tol)
         out["scannable_fraction_pct"] = float(100.0 * scannable.mean())
+        for f in FSCORE_FRACTIONS:
+            out[f"recall_scannable_{100 * f:g}pct".replace(".", "_")] = pct(bwd[scannable], f * L)
     return out

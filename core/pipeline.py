@@ -208,21 +208,21 @@ def find_scans(source) -> list[Path]:
 
 def reconstruct(source, preset: dict, out_dir=None, truth_path=None, progress_stream=None,
                 timer: StageTimer | None = None, builder: CloudBuilder | None = None,
-                until: str = "mesh", extra: dict | None = None) -> dict:
+                until: str = "mesh", extra: dict | None = None, registration: dict | None = None) -> dict:
     """Reconstruct the scan(s) in `source`, write cloud, mesh and report into out_dir; return the report.
 
     `builder` lets the capture side pass a CloudBuilder it already fed in-process while rendering;
     otherwise the frames are read from disk. `until="cloud"` stops after writing the cloud (the
     2020 report's "images to point clouds only" mode; `mesh_cloud` is the other half). `extra`
-    adds sections to report.json (the capture side's render statistics).
+    adds sections to report.json (the capture side's render statistics). Several scan_NN/ are
+    registered and merged (core.multipose; `registration`: mode, strict, seed).
     """
     settings = preset["reconstruct"]
     timer = timer or StageTimer()
     scan_dirs = find_scans(source)
     if len(scan_dirs) > 1:
-        raise InputError(f"{len(scan_dirs)} poses found ({', '.join(p.name for p in scan_dirs)}); merging "
-                         "several poses needs registration, which this version does not have yet: "
-                         "reconstruct one scan_NN folder at a time", source)
+        from .multipose import reconstruct_poses
+        return reconstruct_poses(scan_dirs, preset, out_dir, truth_path, progress_stream, timer, until, extra, registration)
     scan_dir = scan_dirs[0]
     scan = load_scan(scan_dir)
     out_dir = Path(out_dir) if out_dir else (scan_dir.parent if scan_dir != Path(source) else scan_dir)
@@ -268,7 +268,7 @@ def reconstruct(source, preset: dict, out_dir=None, truth_path=None, progress_st
     reconstruct_s = time.perf_counter() - t_start
     truth_path = resolve_truth(truth_path, out_dir, scan)
     report = _report(scan, scan_dir, out_dir, preset, builder, counts, scale, mesh, timer, reconstruct_s, outputs)
-    return finish(mesh, truth_path, {**report, **(extra or {})}, out_dir, timer)
+    return finish(mesh, truth_path, {**report, **(extra or {})}, out_dir, timer, scans=[scan])
 
 
 def _write_clouds(cloud: Cloud, normals, out_dir: Path) -> dict:
@@ -281,13 +281,18 @@ def write_meshes(mesh: TriMesh, out_dir: Path) -> dict:
     return {f"mesh_{suffix}": write_mesh(mesh, out_dir / f"mesh.{suffix}").name for suffix in ("ply", "obj", "stl")}
 
 
-def finish(mesh: TriMesh, truth_path, report: dict, out_dir: Path, timer: StageTimer) -> dict:
-    """Evaluate against the truth (when there is one), write report.html and report.json."""
+def finish(mesh: TriMesh, truth_path, report: dict, out_dir: Path, timer: StageTimer, scans=None) -> dict:
+    """Evaluate against the truth (when there is one), write report.html and report.json. With the
+    scans (their scan.json truth.pose), backward accuracy on the scannable surface too."""
     truth = None
     if truth_path is not None:
         with timer.stage("evaluate"):
             truth = read_mesh(truth_path)
-            report["accuracy"] = evaluate(truth, mesh)
+            seen = None
+            if scans:
+                from .scannable import scannable
+                seen = scannable(truth, scans)
+            report["accuracy"] = evaluate(truth, mesh, scannable=seen)
             report["truth"] = str(truth_path)
     with timer.stage("report"):
         from .report import write_report

@@ -40,9 +40,30 @@ def image_size(preset: dict) -> tuple[int, int]:
     return (max(16, int(cap.get("resolution_x", 1920) * pct)), max(16, int(cap.get("resolution_y", 1080) * pct)))
 
 
+def simulate_poses(mesh: TriMesh, out_dir, preset: dict, spec="1", seed: int = 0,
+                   settings: RaycastSettings = RaycastSettings(), progress_stream=None, object_name: str = "object",
+                   resume: bool = False) -> list[Scan]:
+    """Plan the poses (core.poses, `spec` as `scan --poses`) and render each into scan_NN/."""
+    from .poses import plan_poses, truth_pose
+    from .scannable import pose_coverage
+    plan = plan_poses(mesh, spec, seed, coverage=pose_coverage(preset))
+    scans = []
+    for pose in plan:
+        m = pose.placement
+        scans.append(simulate_scan(TriMesh(mesh.vertices @ m[:3, :3].T + m[:3, 3], mesh.faces), out_dir, preset,
+                                   settings, pose.index, progress_stream, object_name, resume,
+                                   truth_pose=truth_pose(plan, pose.index), pose_info=pose.scan_info()))
+    return scans
+
+
 def simulate_scan(mesh: TriMesh, out_dir, preset: dict, settings: RaycastSettings = RaycastSettings(),
-                  pose_index: int = 0, progress_stream=None, object_name: str = "object", resume: bool = False) -> Scan:
-    """Render a full turn of `mesh` into out_dir/scan_NN/ and write out_dir/truth.ply."""
+                  pose_index: int = 0, progress_stream=None, object_name: str = "object", resume: bool = False,
+                  truth_pose: np.ndarray | None = None, pose_info: dict | None = None) -> Scan:
+    """Render a full turn of `mesh` into out_dir/scan_NN/ and write out_dir/truth.ply.
+
+    Multi-pose (core.poses): `mesh` is already turned for this pose; `truth_pose` (truth.ply frame ->
+    this pose's frame) goes to scan.json truth.pose, `pose_info` (the nominal rotation) to
+    source.pose; truth.ply is written by pose 0 only."""
     out_dir = Path(out_dir)
     placed, radius, height = place_on_turntable(mesh)
     w, h = image_size(preset)
@@ -55,10 +76,11 @@ def simulate_scan(mesh: TriMesh, out_dir, preset: dict, settings: RaycastSetting
                 encoding="linear", units="m",
                 render={"engine": "raycast", "stripe_sigma_px": settings.stripe_sigma_px, "peak": settings.peak,
                         "noise": settings.noise, "seed": settings.seed, "preset": preset.get("name")},
-                truth={"mesh": "../truth.ply", "pose": np.eye(4).tolist()},
-                source={"object": object_name}, root=scan_dir)
+                truth={"mesh": "../truth.ply", "pose": (np.eye(4) if truth_pose is None else truth_pose).tolist()},
+                source={"object": object_name, **({"pose": pose_info} if pose_info else {})}, root=scan_dir)
     check_output(scan, resume)
-    write_mesh(placed, out_dir / "truth.ply")
+    if pose_index == 0:
+        write_mesh(placed, out_dir / "truth.ply")
     save_scan(scan, scan_dir)
     renderer = RaycastRenderer(placed, scan, settings)
     prog = Progress(n, "frame", progress_stream, every=max(1, n // 10))

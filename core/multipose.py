@@ -1,0 +1,141 @@
+"""Reconstruction of a multi-pose scan: a cloud per pose, registered into the first pose's frame,
+validated, merged, meshed once, evaluated on the scannable surface (pipeline.reconstruct calls it
+when a result directory holds several scan_NN/)."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import cloud as cloudmod
+from . import registration as reg
+from .errors import InputError
+from .mesh_io import write_cloud
+from .meshing import build_mesh
+from .progress import Progress
+from .scan_format import load_scan
+from .timing import StageTimer
+
+MODES = ("nominal", "global")
+
+
+class MergedGap:
+    """Local sampling distance of a merged cloud: the largest of the poses' own (each pose's stripe
+    gap is about its own turntable axis), evaluated with the positions moved back into each pose."""
+
+    def __init__(self, gaps, transforms):
+        self.gaps, self.inv = gaps, [np.linalg.inv(m) for m in transforms]
+
+    def __call__(self, x):
+        return np.max([g(reg.apply(inv, x)) for g, inv in zip(self.gaps, self.inv)], axis=0)
+
+
+def nominal_prior(scans) -> list | None:
+    """3x3 nominal rotations from each pose's frame to pose 0's, from scan.json source.pose (what
+    the operator recorded); None when a scan lacks it (then: global registration)."""
+    rots = []
+    for s in scans:
+        r = (s.source or {}).get("pose", {}).get("nominal_rotation")
+        if r is None:
+            return None
+        rots.append(np.asarray(r, float))
+    from .poses import nominal_transform
+    return [nominal_transform(r, rots[0]) for r in rots]
+
+
+def reconstruct_poses(scan_dirs, preset: dict, out_dir, truth_path=None, progress_stream=None,
+                      timer: StageTimer | None = None, until: str = "mesh", extra: dict | None = None,
+                      registration: dict | None = None) -> dict:
+    from . import pipeline as pl
+    opts = {"mode": "nominal", "strict": False, "seed": 0, **(registration or {})}
+    if opts["mode"] not in MODES:
+        raise InputError(f"registration mode '{opts['mode']}': expected one of {', '.join(MODES)}", "--registration")
+    settings = preset["reconstruct"]
+    if settings.get("mesher") == "grid":
+        raise InputError("the grid mesher meshes one scan's frames and rows; a merged multi-pose cloud needs "
+                         "poisson, delaunay, alpha or ball_pivoting", scan_dirs[0].parent)
+    timer = timer or StageTimer()
+    t_start = time.perf_counter()
+    scans = [load_scan(d) for d in scan_dirs]
+    out_dir = Path(out_dir) if out_dir else scan_dirs[0].parent
+    out_dir.mkdir(parents=True, exist_ok=True)
+    skip = int(settings.get("image_skip", 1))
+    clouds, normals, gaps, builders, counts = [], [], [], [], []
+    for d, scan in zip(scan_dirs, scans):
+        b = pl.CloudBuilder(scan, settings, timer)
+        frames = scan.frames[::skip]
+        b.read_and_add_all(frames, Progress(len(frames), f"{d.name} frame", progress_stream, every=max(1, len(frames) // 10)))
+        raw = b.cloud()
+        if len(raw) == 0:
+            raise InputError(f"no laser stripe found in any of {b.frames_done} frames", d)
+        with timer.stage("filter"):
+            scale, link = pl.sampling_distances(raw, scan, skip)
+            c, n_counts = pl.clean_cloud(raw, settings, scale, link)
+        with timer.stage("normals"):
+            nrm = cloudmod.oriented_normals(c.points, c.viewpoints, k=int(settings.get("normal_k", 16)),
+                                            radius=float(settings.get("normal_radius", 1.5)) * scale)
+        clouds.append(c)
+        normals.append(nrm)
+        gaps.append(pl.LocalGap(scan, cloudmod.mean_spacing(c.points), pl.frame_step_rad(scan, skip)))
+        builders.append(b)
+        counts.append({"detected": b.points_detected, **n_counts})
+
+    with timer.stage("register"):
+        prior = nominal_prior(scans) if opts["mode"] == "nominal" else None
+        method_note = None
+        if opts["mode"] == "nominal" and prior is None:
+            method_note = "scan.json has no source.pose.nominal_rotation: global registration"
+        pcs = [reg.PoseCloud(c.points, n) for c, n in zip(clouds, normals)]
+        aligns, graph = reg.register_poses(pcs, prior, int(opts["seed"]))
+    L = reg.longest_axis(clouds[0].points)
+    poses = []
+    for d, scan, c, a in zip(scan_dirs, scans, clouds, aligns):
+        entry = {"scan": d.name, **a.as_dict(L)}
+        t_src, t_ref = (scan.truth or {}).get("pose"), (scans[0].truth or {}).get("pose")
+        if t_src is not None and t_ref is not None:
+            entry.update(reg.pose_errors(a.transform, np.asarray(t_src, float), np.asarray(t_ref, float),
+                                         c.points.mean(0), L))
+        poses.append(entry)
+    excluded = [p["scan"] for p in poses if p["status"] in ("ambiguous", "failed")]
+    registration_report = {"mode": opts["mode"], "seed": int(opts["seed"]), "strict": bool(opts["strict"]),
+                           "poses": poses, "pose_graph": graph, "merged": [p["scan"] for p in poses if p["scan"] not in excluded],
+                           "excluded": excluded, **({"note": method_note} if method_note else {})}
+    if excluded and opts["strict"]:
+        why = "; ".join(f"{p['scan']}: {p['status']}: {p['message']}" for p in poses if p["scan"] in excluded)
+        raise InputError(f"registration of {len(excluded)} pose(s) is not trustworthy ({why}); rerun without "
+                         "--strict-registration to merge the others", out_dir)
+
+    keep = [k for k, p in enumerate(poses) if p["scan"] not in excluded]
+    pts = np.concatenate([reg.apply(aligns[k].transform, clouds[k].points) for k in keep])
+    nrm = np.concatenate([normals[k] @ aligns[k].transform[:3, :3].T for k in keep])
+    pose_id = np.concatenate([np.full(len(clouds[k]), k, np.int16) for k in keep])
+    attrs = {"confidence": np.concatenate([clouds[k].confidence for k in keep]),
+             "laser_id": np.concatenate([clouds[k].laser_id for k in keep]),
+             "frame": np.concatenate([clouds[k].frame for k in keep]), "pose": pose_id}
+    with timer.stage("write"):
+        outputs = {"cloud": write_cloud(pts, out_dir / "cloud.ply", nrm, **attrs).name,
+                   "cloud_pcd": write_cloud(pts, out_dir / "cloud.pcd", nrm, **attrs).name}
+    mesh = None
+    if until != "cloud":
+        with timer.stage("mesh"):
+            gap = MergedGap([gaps[k] for k in keep], [aligns[k].transform for k in keep])
+            mesh = build_mesh(pts, nrm, settings, gap)
+        if len(mesh.faces) == 0:
+            raise InputError(f"the mesher '{settings.get('mesher')}' produced no triangles from {len(pts)} points", out_dir)
+        with timer.stage("write"):
+            outputs.update(pl.write_meshes(mesh, out_dir))
+    report = pl._report(scans[0], scan_dirs[0], out_dir, preset, builders[0], counts[0], None, mesh, timer,
+                        time.perf_counter() - t_start, outputs)
+    report["scans"] = [{"dir": str(d.relative_to(out_dir)) if d.is_relative_to(out_dir) else str(d),
+                        "frames": len(s.frames), "frames_used": b.frames_done, "image": [s.camera.width, s.camera.height],
+                        "render": s.render, "pose": (s.source or {}).get("pose")}
+                       for d, s, b in zip(scan_dirs, scans, builders)]
+    report["points"] = {"per_pose": counts, "merged": int(len(pts))}
+    report["registration"] = registration_report
+    report.update(extra or {})
+    if mesh is None:
+        pl.write_json_atomic(out_dir / "report.json", report)
+        return report
+    return pl.finish(mesh, pl.resolve_truth(truth_path, out_dir, scans[0]), report, out_dir, timer, scans=scans)

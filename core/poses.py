@@ -1,0 +1,147 @@
+"""Pose planning for multi-pose scans: how the object is put on the turntable for each pass.
+
+A pose is what a person does: turn the object (on its side, upside down...), put it down resting
+on its lowest point, centred on the axis, at a slightly random heading. The nominal rotation is
+what they know ("I turned it upside down"); the random in-plane turn and the exact placement are
+not known to the reconstruction (the simulation records the true pose in scan.json for
+evaluation only).
+
+`--poses` syntax: `1`, `2` (the second upside down), `3` (then on its side), `auto` (each next pose
+is the candidate rotation that makes the most of the still unscannable surface scannable, up to 3
+poses), or a comma-separated list of the rotations of the poses after the first, each a sequence of
+axis-angle terms applied left to right about the turntable's axes, e.g. `x180` or `x90,y90z45`.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import InputError
+from .mesh_io import TriMesh
+
+MAX_POSES = 3
+IN_PLANE_TURN_DEG = 10.0  # the random heading of each later pose is uniform in +- this
+FIXED_PLANS = {1: [], 2: ["x180"], 3: ["x180", "x90"]}
+# auto: candidate rotations, as a person would put the object down (sides, upside down, tilted)
+AUTO_CANDIDATES = ("x180", "x90", "x-90", "y90", "y-90", "x45", "x-45", "y45", "y-45", "x135", "x-135", "y135", "y-135")
+AUTO_MIN_GAIN_PCT = 0.25  # stop when the best candidate adds less than this (percent of the area)
+AUTO_SAMPLES = 20_000
+
+_TERM = re.compile(r"([xyzXYZ])([+-]?\d+(?:\.\d+)?)")
+
+
+@dataclass(frozen=True)
+class Pose:
+    index: int
+    label: str  # the nominal rotation as written ("identity", "x180", ...)
+    nominal: np.ndarray  # 3x3 rotation applied to the object as loaded (what the person knows)
+    placement: np.ndarray  # 4x4: object as loaded -> this pose on the turntable (true, with turn and shift)
+    turn_deg: float  # the random in-plane turn (true, unknown to registration)
+
+    def scan_info(self) -> dict:
+        """What scan.json records as the operator's knowledge (source.pose)."""
+        return {"index": self.index, "label": self.label, "nominal_rotation": self.nominal.tolist()}
+
+
+def rotation_from_label(label: str, where: str = "--poses") -> np.ndarray:
+    """3x3 rotation of a label such as 'x180' or 'x90z-30' (terms applied left to right)."""
+    from scipy.spatial.transform import Rotation
+    text = label.strip()
+    if text.lower() in ("", "identity", "i", "0"):
+        return np.eye(3)
+    terms = _TERM.findall(text)
+    if not terms or "".join(a + b for a, b in terms) != text:
+        raise InputError(f"rotation '{label}' not understood: expected axis-angle terms such as x180, y90 or x90z45",
+                         where)
+    r = np.eye(3)
+    for axis, deg in terms:
+        r = Rotation.from_euler(axis.lower(), float(deg), degrees=True).as_matrix() @ r
+    return r
+
+
+def rz(deg: float) -> np.ndarray:
+    a = np.radians(deg)
+    return np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+
+
+def placement(vertices: np.ndarray, rotation: np.ndarray, turn_deg: float = 0.0) -> np.ndarray:
+    """4x4: rotate (nominal, then the in-plane turn), then rest on z = 0 centred on the axis
+    (bounding-box centre; the rule of simulate.place_on_turntable and the Blender rig)."""
+    r = rz(turn_deg) @ rotation
+    v = vertices @ r.T
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    m = np.eye(4)
+    m[:3, :3] = r
+    m[:3, 3] = -np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, lo[2]])
+    return m
+
+
+def parse_spec(spec) -> str | list[str]:
+    """'auto', or the list of rotation labels of the poses after the first."""
+    text = str(spec).strip()
+    if text.lower() == "auto":
+        return "auto"
+    if text.isdigit():
+        n = int(text)
+        if n not in FIXED_PLANS:
+            raise InputError(f"--poses {n}: expected 1, 2, 3, auto or a list of rotations such as x180,x90", "--poses")
+        return list(FIXED_PLANS[n])
+    labels = [t.strip() for t in text.split(",") if t.strip()]
+    if len(labels) + 1 > MAX_POSES:
+        raise InputError(f"--poses '{spec}': {len(labels) + 1} poses, at most {MAX_POSES}", "--poses")
+    for lab in labels:
+        rotation_from_label(lab)
+    return labels
+
+
+def plan_poses(mesh: TriMesh, spec, seed: int = 0, coverage=None) -> list[Pose]:
+    """The poses for `spec` (see the module doc). `coverage(placed_mesh, points, normals)` -> bool per
+    point, scannable in one pose placed as given (needed by 'auto'; core.scannable.pose_coverage)."""
+    labels = parse_spec(spec)
+    rng = np.random.default_rng(seed)
+    v = mesh.vertices
+    poses = [Pose(0, "identity", np.eye(3), placement(v, np.eye(3)), 0.0)]
+    if labels != "auto":
+        for lab in labels:
+            turn = float(rng.uniform(-IN_PLANE_TURN_DEG, IN_PLANE_TURN_DEG))
+            r = rotation_from_label(lab)
+            poses.append(Pose(len(poses), lab, r, placement(v, r, turn), turn))
+        return poses
+    if coverage is None:
+        raise ValueError("plan_poses('auto') needs a coverage function")
+    from .evaluate import sample_faces_with_normals
+    pts, nrm = sample_faces_with_normals(mesh, AUTO_SAMPLES, seed)
+    seen = coverage(*_placed(mesh, pts, nrm, poses[0].placement))
+    while len(poses) < MAX_POSES and not seen.all():
+        turn = float(rng.uniform(-IN_PLANE_TURN_DEG, IN_PLANE_TURN_DEG))
+        best = None
+        for lab in AUTO_CANDIDATES:
+            r = rotation_from_label(lab)
+            m = placement(v, r, turn)
+            gain = coverage(*_placed(mesh, pts, nrm, m)) & ~seen
+            if best is None or gain.sum() > best[0].sum():  # first of equals: the order above
+                best = (gain, lab, r, m)
+        gain, lab, r, m = best
+        if 100.0 * gain.mean() < AUTO_MIN_GAIN_PCT:
+            break
+        seen |= gain
+        poses.append(Pose(len(poses), lab, r, m, turn))
+    return poses
+
+
+def _placed(mesh: TriMesh, pts, nrm, m):
+    tr = lambda x: x @ m[:3, :3].T + m[:3, 3]  # noqa: E731
+    return TriMesh(tr(mesh.vertices), mesh.faces), tr(pts), nrm @ m[:3, :3].T
+
+
+def truth_pose(poses: list[Pose], k: int) -> np.ndarray:
+    """4x4 from the first pose's frame (truth.ply) to pose k's frame (scan.json truth.pose)."""
+    return poses[k].placement @ np.linalg.inv(poses[0].placement)
+
+
+def nominal_transform(nominal_k: np.ndarray, nominal_ref: np.ndarray) -> np.ndarray:
+    """The rotation a person knows from pose k's frame to the reference pose's frame."""
+    return nominal_ref @ nominal_k.T
