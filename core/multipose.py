@@ -22,14 +22,23 @@ MODES = ("nominal", "global")
 
 
 class MergedGap:
-    """Local sampling distance of a merged cloud: the largest of the poses' own (each pose's stripe
-    gap is about its own turntable axis), evaluated with the positions moved back into each pose."""
+    """Local sampling distance of a merged cloud: that of the pose whose measured point is nearest
+    (each pose's stripe gap grows with the distance from its own turntable axis), evaluated with the
+    position moved back into that pose's frame."""
 
-    def __init__(self, gaps, transforms):
+    def __init__(self, points, pose_index, gaps, transforms):
+        from scipy.spatial import cKDTree
+        self.tree, self.pose = cKDTree(points), np.asarray(pose_index)
         self.gaps, self.inv = gaps, [np.linalg.inv(m) for m in transforms]
 
     def __call__(self, x):
-        return np.max([g(reg.apply(inv, x)) for g, inv in zip(self.gaps, self.inv)], axis=0)
+        owner = self.pose[self.tree.query(x)[1]]
+        out = np.empty(len(x))
+        for k, (g, inv) in enumerate(zip(self.gaps, self.inv)):
+            sel = owner == k
+            if sel.any():
+                out[sel] = g(reg.apply(inv, x[sel]))
+        return out
 
 
 def nominal_prior(scans) -> list | None:
@@ -120,7 +129,8 @@ def reconstruct_poses(scan_dirs, preset: dict, out_dir, truth_path=None, progres
     mesh = None
     if until != "cloud":
         with timer.stage("mesh"):
-            gap = MergedGap([gaps[k] for k in keep], [aligns[k].transform for k in keep])
+            slot = np.searchsorted(keep, pose_id)  # position of each point's pose in `keep`
+            gap = MergedGap(pts, slot, [gaps[k] for k in keep], [aligns[k].transform for k in keep])
             mesh = build_mesh(pts, nrm, settings, gap)
         if len(mesh.faces) == 0:
             raise InputError(f"the mesher '{settings.get('mesher')}' produced no triangles from {len(pts)} points", out_dir)

@@ -113,7 +113,9 @@ def plan_poses(mesh: TriMesh, spec, seed: int = 0, coverage=None) -> list[Pose]:
     if coverage is None:
         raise ValueError("plan_poses('auto') needs a coverage function")
     from .evaluate import sample_faces_with_normals
+    from .scannable import outward
     pts, nrm = sample_faces_with_normals(mesh, AUTO_SAMPLES, seed)
+    nrm = outward(mesh) * nrm
     seen = coverage(*_placed(mesh, pts, nrm, poses[0].placement))
     while len(poses) < MAX_POSES and not seen.all():
         turn = float(rng.uniform(-IN_PLANE_TURN_DEG, IN_PLANE_TURN_DEG))

@@ -2,8 +2,9 @@
 
 A point is scannable in a pose when, at the continuous turntable angle where it crosses a laser
 plane, the segment to the laser and the segment to the camera are both unoccluded, laser and camera
-are on the same side of the surface (not grazing), the point projects inside the image, and the
-camera still sees it at the nearest frame's angle. Computed in the object's frame (the camera and
+are in front of the surface (not grazing), the point projects inside the image, and the
+camera still sees it at the nearest frame's angle. Normals are made outward by the sign of the
+mesh's volume, and both camera and laser must be in front of the surface. Computed in the object's frame (the camera and
 laser turn about the axis instead of the object), one Open3D RaycastingScene per pose. Backward
 accuracy restricted to these points tells occlusion (nothing could have measured it) from
 reconstruction losses.
@@ -60,7 +61,7 @@ def _seen_from(point: np.ndarray, angles_deg: np.ndarray, turntable) -> np.ndarr
 
 
 def scannable_in_scan(mesh: TriMesh, points: np.ndarray, normals: np.ndarray, scan: Scan) -> np.ndarray:
-    """Bool per point (mesh, points and normals in this scan's object frame): scannable in this pose."""
+    """Bool per point (mesh, points and outward normals in this scan's object frame): scannable in this pose."""
     import open3d as o3d
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(o3d.core.Tensor(mesh.vertices.astype(np.float32)),
@@ -87,7 +88,7 @@ def scannable_in_scan(mesh: TriMesh, points: np.ndarray, normals: np.ndarray, sc
             to_eye, to_src = eye - p, src - p
             ce = np.einsum("ij,ij->i", n, to_eye) / np.linalg.norm(to_eye, axis=1)
             cl = np.einsum("ij,ij->i", n, to_src) / np.linalg.norm(to_src, axis=1)
-            facing = (np.abs(ce) > MIN_COS) & (np.abs(cl) > MIN_COS) & (np.sign(ce) == np.sign(cl))
+            facing = (ce > MIN_COS) & (cl > MIN_COS)
             # in the image: the point in the table frame at angle a, projected
             table_p = _to_table(p, a, tt)
             uv = project(table_p, cam)
@@ -121,10 +122,16 @@ def _nearest(sorted_angles: np.ndarray, a: np.ndarray) -> np.ndarray:
     return np.where(np.mod(a, 360.0) - lo <= hi - np.mod(a, 360.0), lo, hi)
 
 
-def vertex_normals(mesh: TriMesh) -> np.ndarray:
-    """Area-weighted vertex normals (the side only matters for the same-side test, not the sign)."""
+def outward(mesh: TriMesh) -> float:
+    """+1 when the faces wind outward (positive signed volume), -1 when inward."""
     tri = mesh.vertices[mesh.faces]
-    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    return 1.0 if np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum() >= 0 else -1.0
+
+
+def vertex_normals(mesh: TriMesh) -> np.ndarray:
+    """Area-weighted outward vertex normals."""
+    tri = mesh.vertices[mesh.faces]
+    fn = outward(mesh) * np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     vn = np.zeros_like(mesh.vertices)
     for c in range(3):
         np.add.at(vn, mesh.faces[:, c], fn)
@@ -135,9 +142,11 @@ def transform(m: np.ndarray, x: np.ndarray) -> np.ndarray:
     return x @ m[:3, :3].T + m[:3, 3]
 
 
-def scannable(truth: TriMesh, scans: list[Scan], points: np.ndarray | None = None) -> np.ndarray | None:
-    """Bool per truth vertex (or per given truth-frame point): scannable in at least one of `scans`,
-    each placed by its scan.json truth.pose (truth frame -> scan frame). None when a scan has no pose."""
+def scannable(truth: TriMesh, scans: list[Scan], points: np.ndarray | None = None,
+              normals: np.ndarray | None = None) -> np.ndarray | None:
+    """Bool per truth vertex (or per given truth-frame point with its surface normal): scannable in
+    at least one of `scans`, each placed by its scan.json truth.pose (truth frame -> scan frame).
+    None when a scan has no pose."""
     poses = [np.asarray((s.truth or {}).get("pose"), float) if (s.truth or {}).get("pose") is not None else None
              for s in scans]
     if not scans or any(p is None or p.shape != (4, 4) for p in poses):
@@ -145,8 +154,7 @@ def scannable(truth: TriMesh, scans: list[Scan], points: np.ndarray | None = Non
     if points is None:
         points, normals = truth.vertices, vertex_normals(truth)
     else:
-        from scipy.spatial import cKDTree
-        normals = vertex_normals(truth)[cKDTree(truth.vertices).query(points)[1]]
+        normals = outward(truth) * np.asarray(normals, float)
     seen = np.zeros(len(points), bool)
     for scan, pose in zip(scans, poses):
         placed = TriMesh(transform(pose, truth.vertices), truth.faces)

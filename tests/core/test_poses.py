@@ -1,0 +1,73 @@
+"""Pose planning: placements, the --poses syntax, seeded turns, and 'auto' choosing what was missed."""
+
+import numpy as np
+import pytest
+
+from turntable_scanner.core import poses as P
+from turntable_scanner.core.errors import InputError
+from turntable_scanner.core.evaluate import sample_faces_with_normals
+from turntable_scanner.core.mesh_io import TriMesh
+
+
+def box(x=0.2, y=0.12, z=0.08):
+    import open3d as o3d
+    return TriMesh.from_open3d(o3d.geometry.TriangleMesh.create_box(x, y, z))
+
+
+@pytest.mark.parametrize("spec,labels", [("1", []), ("2", ["x180"]), ("3", ["x180", "x90"]),
+                                         ("x90, y90z30", ["x90", "y90z30"]), ("auto", "auto")])
+def test_spec_syntax(spec, labels):
+    assert P.parse_spec(spec) == labels
+
+
+@pytest.mark.parametrize("spec", ["4", "q90", "x90,x180,y90", "x90y", "0x"])
+def test_bad_specs_are_input_errors_naming_the_flag(spec):
+    with pytest.raises(InputError, match="--poses"):
+        P.parse_spec(spec)
+
+
+def test_rotation_labels_compose_left_to_right():
+    r = P.rotation_from_label("x90z90")
+    assert np.allclose(r, P.rotation_from_label("z90") @ P.rotation_from_label("x90"))
+    assert np.allclose(P.rotation_from_label("x180") @ [0, 0, 1], [0, 0, -1])
+
+
+def test_each_pose_rests_on_the_plate_centred_with_a_seeded_random_turn():
+    mesh = box()
+    plan = P.plan_poses(mesh, "3", seed=5)
+    assert [p.label for p in plan] == ["identity", "x180", "x90"]
+    assert plan[0].turn_deg == 0.0
+    turns = [p.turn_deg for p in plan[1:]]
+    assert all(0 < abs(t) <= P.IN_PLANE_TURN_DEG for t in turns) and turns[0] != turns[1]
+    for p in plan:
+        v = mesh.vertices @ p.placement[:3, :3].T + p.placement[:3, 3]
+        assert abs(v[:, 2].min()) < 1e-12
+        assert np.allclose((v[:, :2].min(0) + v[:, :2].max(0)) / 2, 0, atol=1e-12)
+        assert np.allclose(p.placement[:3, :3], P.rz(p.turn_deg) @ p.nominal)
+    assert [p.turn_deg for p in P.plan_poses(mesh, "3", seed=5)] == [p.turn_deg for p in plan]
+    assert [p.turn_deg for p in P.plan_poses(mesh, "3", seed=6)] != [p.turn_deg for p in plan]
+
+
+def test_truth_pose_maps_the_first_pose_onto_each_later_one():
+    mesh = box()
+    plan = P.plan_poses(mesh, "x90,y-45", seed=1)
+    v0 = mesh.vertices @ plan[0].placement[:3, :3].T + plan[0].placement[:3, 3]
+    for k, p in enumerate(plan):
+        q = P.truth_pose(plan, k)
+        vk = mesh.vertices @ p.placement[:3, :3].T + p.placement[:3, 3]
+        assert np.allclose(v0 @ q[:3, :3].T + q[:3, 3], vk)
+
+
+def test_auto_turns_the_box_over_to_show_its_bottom(tiny_preset):
+    from turntable_scanner.core.scannable import pose_coverage
+    mesh = box()
+    cov = pose_coverage(tiny_preset)
+    plan = P.plan_poses(mesh, "auto", seed=0, coverage=cov)
+    assert 2 <= len(plan) <= P.MAX_POSES
+    pts, nrm = sample_faces_with_normals(mesh, 4000, 0)
+    seen = [cov(*P._placed(mesh, pts, nrm, p.placement)) for p in plan]
+    bottom = pts[:, 2] < 1e-9
+    assert not seen[0][bottom].any()  # the first pose never sees what rests on the plate
+    union = np.any(seen, axis=0)
+    assert union[bottom].mean() > 0.95 and union.mean() > 0.99
+    assert seen[1][bottom].mean() > 0.9  # the second pose is the one that shows the bottom
