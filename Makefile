@@ -3,7 +3,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 PLATFORMS ?= linux-x64
 
-.PHONY: setup demo test extension compare meshers clean
+.PHONY: setup demo test extension compare meshers poses clean
 
 setup:
 	@bash tools/setup.sh
@@ -34,3 +34,13 @@ compare: setup
 meshers: setup
 	$(BIN)/turntable-scanner compare $(MESHES) --out out/compare --presets default \
 		--meshers poisson grid ball_pivoting alpha --table meshers
+
+# The README's multi-pose table: every object scanned with --poses auto (analytic renderer, 400
+# frames a pose at 50 % resolution, 576x324), registered from the nominal poses, merged, meshed.
+POSES_CAPTURE := --engine raycast --poses auto --frames 400 --resolution 50
+
+poses: setup
+	@for m in $(MESHES); do f=$${m%@*}; up=+Z; case $$m in *@*) up=$${m#*@};; esac; \
+		n=$$(basename $${f%.*}); rm -rf out/poses/$$n; \
+		$(BIN)/turntable-scanner scan $$f --up $$up --out out/poses/$$n $(POSES_CAPTURE) || true; done
+	$(BIN)/python tools/poses_table.py out/poses

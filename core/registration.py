@@ -24,7 +24,7 @@ from scipy.spatial import cKDTree
 ICP_LEVELS = ((0.04, 0.12), (0.02, 0.06), (0.01, 0.03), (0.004, 0.012))
 FINAL_DISTANCE = 0.012  # fitness and RMSE are measured at this distance (fraction of L)
 MIN_FITNESS = 0.25
-MAX_RMSE = 0.006  # fraction of L
+MAX_RMSE = 0.003  # fraction of L (point-to-plane)
 AMBIGUOUS_DEG = 5.0  # hypotheses farther apart than this are distinct
 AMBIGUOUS_FITNESS = 0.9  # a distinct runner-up with at least this fraction of the best fitness...
 AMBIGUOUS_RMSE = 1.25  # ...and at most this multiple of its RMSE makes the alignment ambiguous
@@ -108,11 +108,16 @@ def icp(src: np.ndarray, tgt: np.ndarray, tgt_n: np.ndarray, init: np.ndarray, m
     return m
 
 
-def fit_quality(src: np.ndarray, tree: cKDTree, m: np.ndarray, max_dist: float) -> tuple[float, float]:
-    """(fitness: fraction of src points with a target point within max_dist; RMSE of those distances)."""
-    d, _ = tree.query(apply(m, src), distance_upper_bound=max_dist)
+def fit_quality(src: np.ndarray, tree: cKDTree, tgt_n: np.ndarray, m: np.ndarray, max_dist: float) -> tuple[float, float]:
+    """(fitness: fraction of src points with a target point within max_dist; RMSE of their distances
+    to the target's tangent planes: point-to-plane, so it does not grow with the stripe spacing)."""
+    p = apply(m, src)
+    d, j = tree.query(p, distance_upper_bound=max_dist)
     ok = np.isfinite(d)
-    return float(ok.mean()) if len(d) else 0.0, float(np.sqrt(np.mean(d[ok] ** 2))) if ok.any() else float("inf")
+    if not ok.any():
+        return 0.0, float("inf")
+    r = np.einsum("ij,ij->i", p[ok] - tree.data[j[ok]], tgt_n[j[ok]])
+    return float(ok.mean()), float(np.sqrt(np.mean(r * r)))
 
 
 class Refiner:
@@ -125,14 +130,13 @@ class Refiner:
             s, _ = voxel_down(src.points, src.normals, voxel * L)
             t, tn = voxel_down(tgt.points, tgt.normals, voxel * L)
             self.levels.append((s, t, tn, cKDTree(t), dist * L))
-        self.final_src = self.levels[-1][0]
-        self.final_tree = self.levels[-1][3]
+        self.final_src, _, self.final_n, self.final_tree, _ = self.levels[-1]
 
     def refine(self, init: np.ndarray, levels: slice = slice(None)) -> tuple[np.ndarray, float, float]:
         m = init
         for s, t, tn, tree, dist in self.levels[levels]:
             m = icp(s, t, tn, m, dist, tree=tree)
-        fit, rmse = fit_quality(self.final_src, self.final_tree, m, FINAL_DISTANCE * self.L)
+        fit, rmse = fit_quality(self.final_src, self.final_tree, self.final_n, m, FINAL_DISTANCE * self.L)
         return m, fit, rmse
 
 

@@ -1,0 +1,133 @@
+"""Registration of poses: known transforms recovered, symmetric objects flagged ambiguous and left out
+of the merge, pose graph for three poses, and the same numbers twice."""
+
+import json
+
+import numpy as np
+import pytest
+
+from turntable_scanner.core import poses as P
+from turntable_scanner.core import registration as R
+from turntable_scanner.core.errors import InputError
+from turntable_scanner.core.evaluate import sample_faces_with_normals
+from turntable_scanner.core.mesh_io import TriMesh
+
+
+def steps():
+    """An asymmetric block of three boxes (no rotational symmetry)."""
+    import open3d as o3d
+    parts = [((0.2, 0.12, 0.05), (0, 0, 0)), ((0.08, 0.12, 0.1), (0, 0, 0.05)), ((0.05, 0.04, 0.06), (0.15, 0.08, 0.05))]
+    vs, fs, n = [], [], 0
+    for size, corner in parts:
+        b = o3d.geometry.TriangleMesh.create_box(*size)
+        vs.append(np.asarray(b.vertices) + corner)
+        fs.append(np.asarray(b.triangles) + n)
+        n += len(vs[-1])
+    return TriMesh(np.concatenate(vs), np.concatenate(fs))
+
+
+def cylinder():
+    import open3d as o3d
+    return TriMesh.from_open3d(o3d.geometry.TriangleMesh.create_cylinder(radius=0.06, height=0.15, resolution=48))
+
+
+def pose_clouds(mesh, label, turn, seed=0):
+    """Clouds of the mesh in pose 0 and in a turned pose, each without what rests on the plate
+    (points within 3 % of the height of z = 0), and the true transform pose 1 -> pose 0."""
+    m0 = P.placement(mesh.vertices, np.eye(3))
+    m1 = P.placement(mesh.vertices, P.rotation_from_label(label), turn)
+    out = []
+    for m, s in ((m0, seed), (m1, seed + 1)):
+        p, n = sample_faces_with_normals(mesh, 20000, s)
+        p, n = R.apply(m, p), n @ m[:3, :3].T
+        keep = p[:, 2] > 0.03 * p[:, 2].max()
+        out.append(R.PoseCloud(p[keep], n[keep]))
+    return out[0], out[1], m0 @ np.linalg.inv(m1), P.nominal_transform(P.rotation_from_label(label), np.eye(3))
+
+
+def errors(a, true, cloud):
+    L = R.longest_axis(cloud.points)
+    return R.pose_errors(a.transform, np.linalg.inv(true), np.eye(4), cloud.points.mean(0), L)
+
+
+@pytest.mark.parametrize("label,turn", [("x180", 7.3), ("x90", -4.1)])
+def test_nominal_prior_and_icp_recover_the_true_transform(label, turn):
+    tgt, src, true, nominal = pose_clouds(steps(), label, turn)
+    a = R.register_pair(src, tgt, nominal)
+    e = errors(a, true, src)
+    assert a.status == "ok" and a.fitness > 0.5
+    assert e["rotation_error_deg"] < 0.05 and e["translation_error_pct_L"] < 0.05
+
+
+def test_global_registration_without_prior_recovers_it_and_is_deterministic():
+    tgt, src, true, _ = pose_clouds(steps(), "x90", 6.0)
+    a = R.register_pair(src, tgt, None, seed=3)
+    assert a.method.startswith("fpfh-ransac")
+    e = errors(a, true, src)
+    assert a.status == "ok" and e["rotation_error_deg"] < 0.05, (a.message, e)
+    b = R.register_pair(src, tgt, None, seed=3)
+    assert np.array_equal(a.transform, b.transform) and a.fitness == b.fitness and a.rmse == b.rmse
+
+
+def test_a_cylinder_turned_over_with_no_prior_is_ambiguous():
+    tgt, src, _, _ = pose_clouds(cylinder(), "x180", 5.0)
+    a = R.register_pair(src, tgt, None, seed=0)
+    assert a.status == "ambiguous", a.hypotheses
+    assert len(a.hypotheses) >= 2 and a.hypotheses[1]["rotation_from_best_deg"] > R.AMBIGUOUS_DEG
+    assert "symmetric" in a.message
+
+
+def test_three_poses_go_through_the_pose_graph():
+    mesh = steps()
+    c0, c1, t1, n1 = pose_clouds(mesh, "x180", 5.0)
+    _, c2, t2, n2 = pose_clouds(mesh, "y90", -3.0)
+    aligns, graph = R.register_poses([c0, c1, c2], [np.eye(3), n1, n2])
+    assert graph is not None and graph["nodes"] == 3 and len(graph["loop_edges"]) == 1
+    for a, t, c in ((aligns[1], t1, c1), (aligns[2], t2, c2)):
+        assert a.status == "ok" and a.method.endswith("+posegraph")
+        assert errors(a, t, c)["rotation_error_deg"] < 0.1
+
+
+@pytest.fixture(scope="module")
+def two_pose_scans(tmp_path_factory):
+    from turntable_scanner.core.presets import load_preset, with_overrides
+    from turntable_scanner.core.raycast_render import RaycastSettings
+    from turntable_scanner.core.simulate import simulate_poses
+    preset = with_overrides(load_preset("quick"), **{"capture.frames": 72, "capture.resolution_percent": 25})
+    out = {}
+    for name, mesh in (("steps", steps()), ("cylinder", cylinder())):
+        d = tmp_path_factory.mktemp(name)
+        simulate_poses(mesh, d, preset, "2", seed=1, settings=RaycastSettings(noise=2 / 255), object_name=name)
+        out[name] = d
+    return preset, out
+
+
+def test_two_simulated_poses_merge_with_true_pose_errors_and_identical_reports(two_pose_scans):
+    from turntable_scanner.core.pipeline import reconstruct
+    preset, dirs = two_pose_scans
+    d = dirs["steps"]
+    scan1 = json.loads((d / "scan_01" / "scan.json").read_text())
+    assert scan1["source"]["pose"]["label"] == "x180" and len(scan1["truth"]["pose"]) == 4
+    r1 = reconstruct(d, preset, out_dir=d / "a")
+    r2 = reconstruct(d, preset, out_dir=d / "b")
+    reg = r1["registration"]
+    assert reg["merged"] == ["scan_00", "scan_01"] and not reg["excluded"]
+    p1 = reg["poses"][1]
+    assert p1["status"] == "ok" and p1["rotation_error_deg"] < 0.5 and p1["translation_error_pct_L"] < 0.2  # tiny capture
+    acc = r1["accuracy"]
+    assert acc["forward_pct"] > 99.5 and acc["backward_scannable_pct"] > 98.0
+    assert acc["scannable_fraction_pct"] > 95.0  # turned over, the bottom is scannable too
+    assert r1["registration"] == r2["registration"] and r1["accuracy"] == r2["accuracy"]
+
+
+def test_ambiguous_pose_is_left_out_of_the_merge_or_fails_under_strict(two_pose_scans):
+    from turntable_scanner.core.pipeline import reconstruct
+    preset, dirs = two_pose_scans
+    d = dirs["cylinder"]
+    r = reconstruct(d, preset, out_dir=d / "global", registration={"mode": "global"})
+    reg = r["registration"]
+    assert reg["poses"][1]["status"] == "ambiguous"
+    assert reg["merged"] == ["scan_00"] and reg["excluded"] == ["scan_01"]
+    assert r["points"]["merged"] == r["points"]["per_pose"][0]["after_cluster_filter"]
+    with pytest.raises(InputError, match="scan_01: ambiguous"):
+        reconstruct(d, preset, out_dir=d / "strict", registration={"mode": "global", "strict": True})
