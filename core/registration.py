@@ -27,7 +27,8 @@ MIN_FITNESS = 0.25
 MAX_RMSE = 0.003  # fraction of L (point-to-plane)
 AMBIGUOUS_DEG = 5.0  # hypotheses farther apart than this are distinct
 AMBIGUOUS_FITNESS = 0.9  # a distinct runner-up with at least this fraction of the best fitness...
-AMBIGUOUS_RMSE = 1.25  # ...and at most this multiple of its RMSE makes the alignment ambiguous
+AMBIGUOUS_RMSE = 1.25  # ...and at most this multiple of its RMSE (or this much more, as a
+AMBIGUOUS_RMSE_SLACK = 0.0005  # fraction of L: both at the noise level) makes the alignment ambiguous
 NOMINAL_HEADINGS_DEG = (0.0, -20.0, 20.0, -40.0, 40.0)
 FPFH_VOXEL = 0.03
 RANSAC_SAMPLES = 20_000
@@ -246,7 +247,8 @@ def register_pair(src: PoseCloud, tgt: PoseCloud, nominal: np.ndarray | None = N
         a.status = "failed"
         a.message = (f"best fitness {best[1]:.3f} (needs {MIN_FITNESS}) and RMSE {100 * best[2] / L:.3f} % of L "
                      f"(at most {100 * MAX_RMSE} %)")
-    elif len(distinct) > 1 and distinct[1][1] >= AMBIGUOUS_FITNESS * best[1] and distinct[1][2] <= AMBIGUOUS_RMSE * best[2]:
+    elif (len(distinct) > 1 and distinct[1][1] >= AMBIGUOUS_FITNESS * best[1]
+          and distinct[1][2] <= max(AMBIGUOUS_RMSE * best[2], best[2] + AMBIGUOUS_RMSE_SLACK * L)):
         a.status = "ambiguous"
         a.message = (f"two alignments {hyps[1]['rotation_from_best_deg']:.1f} degrees apart fit about equally "
                      f"(fitness {best[1]:.3f} vs {distinct[1][1]:.3f}, RMSE {hyps[0]['rmse_pct_L']:.3f} vs "
