@@ -132,6 +132,10 @@ def reconstruct_poses(scan_dirs, preset: dict, out_dir, truth_path=None, progres
             slot = np.searchsorted(keep, pose_id)  # position of each point's pose in `keep`
             gap = MergedGap(pts, slot, [gaps[k] for k in keep], [aligns[k].transform for k in keep])
             mesh = build_mesh(pts, nrm, settings, gap)
+            # the object rests on the plate in the first pose: what a mesher puts below it is invented
+            from .meshing import remove_vertices
+            from .triangulate import axial_radial
+            mesh = remove_vertices(mesh, axial_radial(mesh.vertices, scans[0].turntable)[0] < 0.0)
         if len(mesh.faces) == 0:
             raise InputError(f"the mesher '{settings.get('mesher')}' produced no triangles from {len(pts)} points", out_dir)
         with timer.stage("write"):
