@@ -128,3 +128,17 @@ def test_driver_modes_flags_and_csv(tmp_path, capsys):
     assert ",poisson," in rows[1] and ",ball_pivoting," in rows[2]
     assert cli.run(["mesh", str(clouds / "cloud.ply"), "--out", str(tmp_path / "g"), "--mesher", "grid"]) == 2
     assert "grid mesher needs the scan" in capsys.readouterr().err
+
+
+def test_poses_flag_scans_registers_and_reports_each_pose(tmp_path, capsys):
+    assert cli.run(["scan", "suzanne", "--out", str(tmp_path / "bad"), "--engine", "raycast", "--poses", "q90"]) == 2
+    assert "--poses" in capsys.readouterr().err
+    out = tmp_path / "two"
+    rc = cli.run(["scan", "suzanne", "--out", str(out), "--engine", "raycast", "--preset", "quick", "--frames", "90",
+                  "--resolution", "25", "--poses", "x180", "--pose-seed", "2"])
+    report = json.loads((out / "report.json").read_text())
+    poses = report["registration"]["poses"]
+    assert [p["scan"] for p in poses] == ["scan_00", "scan_01"] and poses[1]["status"] == "ok"
+    assert rc == cli.EXIT_OK and poses[1]["rotation_error_deg"] < 0.5
+    assert "pose scan_01: ok" in capsys.readouterr().out
+    assert report["scans"][1]["pose"]["label"] == "x180"
