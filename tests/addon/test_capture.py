@@ -82,3 +82,29 @@ def test_laser_off_frames_are_rendered_without_the_laser(tmp_path):
     off = read_frame(out / "scan_00/frames/off_0001.tif")
     assert stripe_intensity(on).max() > 0.5 and stripe_intensity(off).max() < 0.05
     _assert_cloud_on_truth(out)
+
+
+def test_eevee_poses_place_the_object_and_record_its_true_pose(tmp_path):
+    """Blender multi-pose: each pose's frames, mapped back by scan.json truth.pose, lie on truth.ply
+    (so the object was turned and placed as recorded); the later pose is upside down."""
+    import numpy as np
+
+    from turntable_scanner.addon.capture import scan_file
+    from turntable_scanner.core.evaluate import point_to_mesh
+    from turntable_scanner.core.mesh_io import read_mesh
+    from turntable_scanner.core.pipeline import CloudBuilder
+    from turntable_scanner.core.presets import load_preset, with_overrides
+    from turntable_scanner.core.scan_format import load_scan
+    preset = with_overrides(load_preset("quick"), **{"capture.frames": 12, "capture.resolution_percent": 15})
+    scan_file("suzanne", tmp_path, preset, reconstruct=False, poses="x180", pose_seed=1)
+    truth = read_mesh(tmp_path / "truth.ply")
+    for name in ("scan_00", "scan_01"):
+        scan = load_scan(tmp_path / name)
+        b = CloudBuilder(scan, preset["reconstruct"])
+        b.read_and_add_all(scan.frames)
+        pose = np.asarray(scan.truth["pose"])
+        pts = (b.cloud().points - pose[:3, 3]) @ pose[:3, :3]  # scan frame -> truth frame
+        assert len(pts) > 100
+        assert np.percentile(point_to_mesh(pts, truth), 95) < 0.01 * truth.longest_axis
+    s1 = load_scan(tmp_path / "scan_01")
+    assert s1.source["pose"]["label"] == "x180" and np.asarray(s1.truth["pose"])[2, 2] < -0.99
