@@ -16,7 +16,7 @@ import numpy as np
 
 from .mesh_io import TriMesh
 from .scan_format import Scan
-from .triangulate import project, rotation_about_axis
+from .triangulate import project
 
 MIN_COS = 0.05  # grazing limit: |cos| between the surface normal and the ray to camera or laser
 
