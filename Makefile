@@ -36,7 +36,7 @@ meshers: setup
 		--meshers poisson grid ball_pivoting alpha --table meshers
 
 # The README's multi-pose table: every object scanned with --poses auto (analytic renderer, 400
-# frames a pose at 50 % resolution, 576x324), registered from the nominal poses, merged, meshed.
+# frames a pose at 50 % resolution, 960x540), registered from the nominal poses, merged, meshed.
 POSES_CAPTURE := --engine raycast --poses auto --frames 400 --resolution 50
 
 poses: setup
