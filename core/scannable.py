@@ -49,15 +49,20 @@ def crossing_angles(points: np.ndarray, laser, turntable) -> np.ndarray:
     return out
 
 
+def _turn(points: np.ndarray, angles_deg: np.ndarray, turntable) -> np.ndarray:
+    """Each point turned about the turntable axis by its own angle (vectorised)."""
+    e1, e2, ax = _basis(turntable.axis)
+    q = np.asarray(points, float) - turntable.center
+    x, y, z = q @ e1, q @ e2, q @ ax
+    a = np.radians(angles_deg)
+    xr, yr = x * np.cos(a) - y * np.sin(a), x * np.sin(a) + y * np.cos(a)
+    return turntable.center + xr[:, None] * e1 + yr[:, None] * e2 + z[:, None] * ax
+
+
 def _seen_from(point: np.ndarray, angles_deg: np.ndarray, turntable) -> np.ndarray:
     """Where the fixed table-frame `point` (camera or laser) is in the object frame with the table at
     each of the angles (the object stands still, the rig turns the other way)."""
-    e1, e2, ax = _basis(turntable.axis)
-    q = np.asarray(point, float) - turntable.center
-    x, y, z = q @ e1, q @ e2, q @ ax
-    a = -np.radians(angles_deg)
-    xr, yr = x * np.cos(a) - y * np.sin(a), x * np.sin(a) + y * np.cos(a)
-    return turntable.center + np.outer(xr, e1) + np.outer(yr, e2) + np.outer(np.full(len(a), z), ax)
+    return _turn(np.broadcast_to(point, (len(angles_deg), 3)), -np.asarray(angles_deg), turntable)
 
 
 def scannable_in_scan(mesh: TriMesh, points: np.ndarray, normals: np.ndarray, scan: Scan) -> np.ndarray:
@@ -89,8 +94,7 @@ def scannable_in_scan(mesh: TriMesh, points: np.ndarray, normals: np.ndarray, sc
             ce = np.einsum("ij,ij->i", n, to_eye) / np.linalg.norm(to_eye, axis=1)
             cl = np.einsum("ij,ij->i", n, to_src) / np.linalg.norm(to_src, axis=1)
             facing = (ce > MIN_COS) & (cl > MIN_COS)
-            # in the image: the point in the table frame at angle a, projected
-            table_p = _to_table(p, a, tt)
+            table_p = _turn(p, a, tt)  # the point in the table frame at angle a
             uv = project(table_p, cam)
             depth = (table_p - cam.center) @ cam.rotation[:, 2]
             inside = (depth > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < cam.width) & (uv[:, 1] >= 0) & (uv[:, 1] < cam.height)
@@ -103,16 +107,6 @@ def scannable_in_scan(mesh: TriMesh, points: np.ndarray, normals: np.ndarray, sc
                 ok[sel] = clear(p[sel], eye_f)
             seen[idx[ok]] = True
     return seen
-
-
-def _to_table(p: np.ndarray, angles_deg: np.ndarray, tt) -> np.ndarray:
-    """Object-frame points in the table frame with the table at each point's angle."""
-    e1, e2, ax = _basis(tt.axis)
-    q = p - tt.center
-    x, y, z = q @ e1, q @ e2, q @ ax
-    a = np.radians(angles_deg)
-    xr, yr = x * np.cos(a) - y * np.sin(a), x * np.sin(a) + y * np.cos(a)
-    return tt.center + xr[:, None] * e1 + yr[:, None] * e2 + z[:, None] * ax
 
 
 def _nearest(sorted_angles: np.ndarray, a: np.ndarray) -> np.ndarray:
