@@ -194,12 +194,13 @@ def _blender_poses(mesh_spec, name, out_dir, preset, resume, progress_stream, re
     """Several poses with Blender: the object's matrix is set to each planned placement before its turn."""
     from mathutils import Matrix
 
-    from ..core.poses import plan_poses, truth_pose
+    from ..core.poses import check_pose_dirs, plan_poses, truth_pose
     from ..core.scannable import pose_coverage
     scene = reset_scene()
     ob = rigmod.mesh_object_from_file(mesh_spec, up=up)
     base = np.array(ob.matrix_world)
     plan = plan_poses(TriMesh(*rigmod.mesh_arrays(ob)), poses, seed, coverage=pose_coverage(preset))
+    check_pose_dirs(out_dir, len(plan))
     jobs, capture = [], []
     for pose in plan:
         if pose.index:

@@ -147,3 +147,14 @@ def truth_pose(poses: list[Pose], k: int) -> np.ndarray:
 def nominal_transform(nominal_k: np.ndarray, nominal_ref: np.ndarray) -> np.ndarray:
     """The rotation a person knows from pose k's frame to the reference pose's frame."""
     return nominal_ref @ nominal_k.T
+
+
+def check_pose_dirs(out_dir, n: int) -> None:
+    """Refuse an output holding scan_NN/ folders beyond the n planned poses (from an earlier scan
+    with more poses): reconstruction would merge them."""
+    from pathlib import Path
+    extra = sorted(p.name for p in Path(out_dir).glob("scan_*") if p.is_dir() and p.name[5:].isdigit()
+                   and int(p.name[5:]) >= n)
+    if extra:
+        raise InputError(f"holds {', '.join(extra)} from an earlier scan with more poses than the {n} planned "
+                         "now: choose a new --out (or remove them)", out_dir)

@@ -44,9 +44,10 @@ def simulate_poses(mesh: TriMesh, out_dir, preset: dict, spec="1", seed: int = 0
                    settings: RaycastSettings = RaycastSettings(), progress_stream=None, object_name: str = "object",
                    resume: bool = False) -> list[Scan]:
     """Plan the poses (core.poses, `spec` as `scan --poses`) and render each into scan_NN/."""
-    from .poses import plan_poses, truth_pose
+    from .poses import check_pose_dirs, plan_poses, truth_pose
     from .scannable import pose_coverage
     plan = plan_poses(mesh, spec, seed, coverage=pose_coverage(preset))
+    check_pose_dirs(out_dir, len(plan))
     scans = []
     for pose in plan:
         m = pose.placement

@@ -71,3 +71,10 @@ def test_auto_turns_the_box_over_to_show_its_bottom(tiny_preset):
     union = np.any(seen, axis=0)
     assert union[bottom].mean() > 0.95 and union.mean() > 0.99
     assert seen[1][bottom].mean() > 0.9  # the second pose is the one that shows the bottom
+
+
+def test_an_output_with_more_pose_folders_than_planned_is_refused(tmp_path):
+    (tmp_path / "scan_02").mkdir()
+    P.check_pose_dirs(tmp_path, 3)
+    with pytest.raises(InputError, match="scan_02"):
+        P.check_pose_dirs(tmp_path, 2)
