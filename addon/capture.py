@@ -31,7 +31,8 @@ class ScanJob:
     """One pose of one object: rig built, scan.json written, frames rendered by step()."""
 
     def __init__(self, scene, ob, out_dir, preset: dict, resume: bool = False, pose_index: int = 0,
-                 progress_stream=None, object_name: str | None = None, units: str = "m"):
+                 progress_stream=None, object_name: str | None = None, units: str = "m", truth_pose=None,
+                 pose_info: dict | None = None):
         self.scene, self.ob, self.preset = scene, ob, preset
         self.out_dir = Path(out_dir)
         self.scan_dir = self.out_dir / f"scan_{pose_index:02d}"
@@ -46,13 +47,16 @@ class ScanJob:
                   "blender": bpy.app.version_string, "preset": preset.get("name")}
         self.scan = Scan(camera=self.geo.camera, lasers=[self.geo.laser], turntable=self.geo.turntable,
                          frames=frames, laser_off=off, encoding="linear", units=units, render=render,
-                         truth={"mesh": "../truth.ply", "pose": np.eye(4).tolist()},
-                         source={"object": object_name or ob.name}, root=self.scan_dir)
+                         truth={"mesh": "../truth.ply",
+                                "pose": (np.eye(4) if truth_pose is None else np.asarray(truth_pose)).tolist()},
+                         source={"object": object_name or ob.name, **({"pose": pose_info} if pose_info else {})},
+                         root=self.scan_dir)
         check_output(self.scan, resume)
         remove_stale_temporaries(self.scan_dir / FRAME_DIR)
         self.out_dir.mkdir(parents=True, exist_ok=True)
         (self.scan_dir / FRAME_DIR).mkdir(parents=True, exist_ok=True)
-        self._write_truth()
+        if pose_index == 0:  # truth.ply is in the first pose's frame
+            self._write_truth()
         save_scan(self.scan, self.scan_dir)
         self.builder = pipeline.CloudBuilder(self.scan, preset["reconstruct"], self.timer)
         self.index = 0
@@ -166,11 +170,13 @@ def reset_scene():
 
 
 def scan_file(mesh_spec: str, out_dir, preset: dict, resume: bool = False, progress_stream=None,
-              reconstruct: bool = True, up: str = "+Z", units: str = "auto", max_faces: int = MAX_FACES) -> dict:
+              reconstruct: bool = True, up: str = "+Z", units: str = "auto", max_faces: int = MAX_FACES,
+              poses="1", pose_seed: int = 0, registration: dict | None = None) -> dict:
     """Headless scan of a mesh file (or 'suzanne'): new scene, rig, frames, reconstruction, report.
 
     The mesh is checked first (core.validate: size, units, faces, manifoldness, placement); what was
-    found goes into report.json under `input`, its warnings to progress_stream (stderr)."""
+    found goes into report.json under `input`, its warnings to progress_stream (stderr). `poses` as
+    `scan --poses` (core.poses): each pose turns and places the object before its turn."""
     import sys
     out_dir = Path(out_dir).resolve()
     name = "suzanne" if mesh_spec.lower() == "suzanne" else Path(mesh_spec).stem
@@ -179,11 +185,16 @@ def scan_file(mesh_spec: str, out_dir, preset: dict, resume: bool = False, progr
         print(f"turntable-scanner: warning: {w}", file=progress_stream or sys.stderr)
     extra = {"input": check}
     if preset["capture"].get("engine") == "raycast":
-        return _raycast_scan(mesh, name, out_dir, preset, resume, progress_stream, reconstruct, check["units"], extra)
+        return _raycast_scan(mesh, name, out_dir, preset, resume, progress_stream, reconstruct, check["units"], extra,
+                             poses, pose_seed, registration)
     if int(preset["rig"].get("lasers", 1)) > 1:
         from ..core.errors import InputError
         raise InputError("two lasers are simulated by the raycast engine only (--engine raycast); the "
                          "Blender rig has one laser", preset.get("name"), "rig.lasers")
+    from ..core.poses import parse_spec
+    if parse_spec(poses) != []:
+        return _blender_poses(mesh_spec, mesh, name, out_dir, preset, resume, progress_stream, reconstruct, up,
+                              check["units"], extra, poses, pose_seed, registration)
     scene = reset_scene()
     ob = (rigmod.mesh_object_from_file("suzanne", up=up) if mesh_spec.lower() == "suzanne"
           else rigmod.object_from_trimesh(mesh, name))
@@ -207,6 +218,38 @@ def load_checked_mesh(mesh_spec: str, up: str = "+Z", units: str = "auto", max_f
     return mesh, check.as_dict()
 
 
+def _blender_poses(mesh_spec, mesh, name, out_dir, preset, resume, progress_stream, reconstruct, up, units, extra,
+                   poses, seed, registration):
+    """Several poses with Blender: the object's matrix is set to each planned placement before its turn."""
+    from mathutils import Matrix
+
+    from ..core.poses import check_pose_dirs, plan_poses, truth_pose
+    from ..core.scannable import pose_coverage
+    scene = reset_scene()
+    ob = (rigmod.mesh_object_from_file("suzanne", up=up) if mesh_spec.lower() == "suzanne"
+          else rigmod.object_from_trimesh(mesh, name))
+    base = np.array(ob.matrix_world)
+    plan = plan_poses(TriMesh(*rigmod.mesh_arrays(ob)), poses, seed, coverage=pose_coverage(preset))
+    check_pose_dirs(out_dir, len(plan))
+    jobs, capture = [], []
+    for pose in plan:
+        if pose.index:
+            rigmod.set_turntable_angle(0.0)
+            bpy.context.view_layer.update()  # the turntable (the object's parent) back at 0 first
+        ob.matrix_world = Matrix(pose.placement.tolist()) @ Matrix(base.tolist())
+        job = ScanJob(scene, ob, out_dir, preset, resume=resume, pose_index=pose.index, progress_stream=progress_stream,
+                      object_name=name, units=units, truth_pose=truth_pose(plan, pose.index), pose_info=pose.scan_info())
+        job.run()
+        jobs.append(job)
+        capture.append({"scan": job.scan_dir.name, "frames_rendered": job.rendered, "frames_reused": job.reused,
+                        "seconds_per_frame": round(float(np.mean(job.render_seconds)), 3) if job.render_seconds else None})
+    if not reconstruct:
+        return {"scan_dir": str(jobs[0].scan_dir)}
+    return pipeline.reconstruct(out_dir, preset, out_dir=out_dir, progress_stream=progress_stream,
+                                extra={**extra, "capture": {"engine": scene.render.engine, "poses": capture}},
+                                registration=registration)
+
+
 def load_trimesh(mesh_spec: str, up: str = "+Z") -> TriMesh:
     """A mesh file as a TriMesh (its `up` axis turned to +Z), or Blender's Suzanne for 'suzanne'."""
     if mesh_spec.lower() != "suzanne":
@@ -218,14 +261,20 @@ def load_trimesh(mesh_spec: str, up: str = "+Z") -> TriMesh:
     return mesh
 
 
-def _raycast_scan(mesh, name, out_dir, preset, resume, progress_stream, reconstruct, units="m", extra=None):
+def _raycast_scan(mesh, name, out_dir, preset, resume, progress_stream, reconstruct, units="m", extra=None,
+                  poses="1", pose_seed: int = 0, registration: dict | None = None):
     """The analytic renderer (core.simulate) instead of Blender's: same scan contract, no GPU path."""
-    from ..core.simulate import simulate_scan
+    from ..core.simulate import simulate_poses, simulate_scan
     timer = StageTimer()
     with timer.stage("render"):
-        scan = simulate_scan(mesh, out_dir, preset, progress_stream=progress_stream, object_name=name, resume=resume,
-                             units=units)
+        if str(poses).strip() == "1":
+            scans = [simulate_scan(mesh, out_dir, preset, progress_stream=progress_stream, object_name=name,
+                                   resume=resume, units=units)]
+        else:
+            scans = simulate_poses(mesh, out_dir, preset, poses, pose_seed, progress_stream=progress_stream,
+                                   object_name=name, resume=resume, units=units)
     if not reconstruct:
-        return {"scan_dir": str(scan.root)}
-    return pipeline.reconstruct(scan.root, preset, out_dir=out_dir, progress_stream=progress_stream, timer=timer,
-                                extra=extra)
+        return {"scan_dir": str(scans[0].root)}
+    source = scans[0].root if len(scans) == 1 else out_dir
+    return pipeline.reconstruct(source, preset, out_dir=out_dir, progress_stream=progress_stream, timer=timer,
+                                extra=extra, registration=registration)

@@ -469,11 +469,16 @@ class OutputSet:
 
 def flag_reasons(report: dict) -> list[str]:
     """Why a finished result is flagged (exit 3): it fails the 2020 report's accuracy rule against
-    the ground truth, or the content checks found frames or points that make it untrustworthy."""
+    the ground truth, the content checks found frames or points that make it untrustworthy, or a
+    pose's registration was ambiguous or failed (that pose is left out of the merge)."""
     reasons = []
     acc = report.get("accuracy")
     if acc and not acc.get("passes_report_rule", True):
         reasons.append(f"fails the 2020 report's rule (forward {acc['forward_pct']:.2f} %, expected >= 90 %; "
                        f"max forward error {acc['forward']['max_pct_L']:.2f} % of L, expected <= 5 %)")
     reasons += list((report.get("checks") or {}).get("flags", []))
+    for pose in (report.get("registration") or {}).get("poses", []):
+        if pose.get("status") in ("ambiguous", "failed"):
+            reasons.append(f"pose {pose['scan']} left out of the merge: registration {pose['status']}"
+                           + (f" ({pose['message']})" if pose.get("message") else ""))
     return reasons
