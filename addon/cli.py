@@ -141,16 +141,17 @@ def _reconstruct_flags(p):
 
 def _registration_flags(p):
     g = p.add_argument_group("multi-pose registration")
-    g.add_argument("--registration", choices=("nominal", "global"), default="nominal",
-                   help="nominal: start from each pose's recorded nominal rotation (default); global: FPFH + "
-                        "RANSAC with no prior")
+    g.add_argument("--registration", choices=("nominal", "global"),
+                   help="nominal: start from each pose's recorded nominal rotation; global: FPFH + RANSAC with "
+                        "no prior (default: the preset's reconstruct.registration, nominal unless it says)")
     g.add_argument("--registration-seed", type=int, default=0, help="RANSAC seed (default 0)")
     g.add_argument("--strict-registration", action="store_true",
                    help="fail (exit 2) when a pose's alignment is ambiguous or failed, instead of leaving it out")
 
 
 def _registration(args) -> dict:
-    return {"mode": args.registration, "strict": args.strict_registration, "seed": args.registration_seed}
+    opts = {"strict": args.strict_registration, "seed": args.registration_seed}
+    return {**opts, "mode": args.registration} if args.registration else opts
 
 
 def _preset(args):

@@ -98,9 +98,13 @@ def in_process_frame_cost(workload: Path, preset: dict, frames: int = 60) -> dic
         t0 = time.perf_counter()
         builder.add_frame(f, rgb)
         times.append(time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    builder.cloud()  # the batched triangulation of these frames' stripe points
+    batch = time.perf_counter() - t0
     t = np.array(times) * 1e3
-    return {"frames": len(t), "mean_ms": round(float(t.mean()), 2), "p95_ms": round(float(np.percentile(t, 95)), 2),
-            "max_ms": round(float(t.max()), 2)}
+    return {"frames": len(t), "mean_ms": round(float(t.mean() + 1e3 * batch / len(t)), 2),
+            "detect_p95_ms": round(float(np.percentile(t, 95)), 2), "detect_max_ms": round(float(t.max()), 2),
+            "triangulate_per_frame_ms": round(1e3 * batch / len(t), 3)}
 
 
 def evaluate_timing(vertices: int = 200_000, faces: int = 100_000, repeats: int = 3) -> dict:
@@ -187,7 +191,7 @@ def markdown(bench: dict) -> str:
     f, e = bench["in_process_frame"], bench["evaluate"]
     lines += ["", f"report-2020 / default: {bench['ratio_report2020_over_default']}x",
               f"In-process cost per frame (detect + triangulate, frame in memory): mean {f['mean_ms']} ms, "
-              f"p95 {f['p95_ms']} ms over {f['frames']} frames",
+              f"detection p95 {f['detect_p95_ms']} ms, over {f['frames']} frames",
               f"evaluate: {e['mesh_vertices']} vertices vs {e['truth_faces']} faces in {e['seconds']} s"]
     if bench.get("eevee"):
         lines += ["", "Eevee seconds per frame at {}x{} (first frame excluded):".format(*bench["eevee"]["image"]), "",

@@ -58,7 +58,8 @@ def reconstruct_poses(scan_dirs, preset: dict, out_dir, truth_path=None, progres
                       timer: StageTimer | None = None, until: str = "mesh", extra: dict | None = None,
                       registration: dict | None = None) -> dict:
     from . import pipeline as pl
-    opts = {"mode": "nominal", "strict": False, "seed": 0, **(registration or {})}
+    opts = {"mode": preset["reconstruct"].get("registration", "nominal"), "strict": False, "seed": 0,
+            **(registration or {})}
     if opts["mode"] not in MODES:
         raise InputError(f"registration mode '{opts['mode']}': expected one of {', '.join(MODES)}", "--registration")
     settings = preset["reconstruct"]

@@ -63,6 +63,7 @@ SCHEMA = {
         "poisson_depth": (int, 4, 12),
         "poisson_trim": (float, 0.5, 50.0),
         "delaunay_alpha": (float, 0.0, 1e9),
+        "registration": (str, ("nominal", "global")),  # multi-pose: from the recorded nominal poses, or no prior
     },
 }
 
