@@ -71,9 +71,11 @@ def rotation_angle_deg(r: np.ndarray) -> float:
 
 def voxel_down(points: np.ndarray, normals: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray]:
     """Mean point and mean (renormalised) normal per occupied voxel, in voxel order (deterministic)."""
-    key = np.floor(points / voxel).astype(np.int64)
-    _, inv, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
-    inv = inv.ravel()
+    cell = np.floor(points / voxel).astype(np.int64)
+    cell -= cell.min(axis=0)
+    span = cell.max(axis=0) + 1
+    key = (cell[:, 0] * span[1] + cell[:, 1]) * span[2] + cell[:, 2]  # lexicographic order of the cells
+    _, inv, counts = np.unique(key, return_inverse=True, return_counts=True)
     p = np.stack([np.bincount(inv, points[:, c]) for c in range(3)], 1) / counts[:, None]
     n = np.stack([np.bincount(inv, normals[:, c]) for c in range(3)], 1)
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
