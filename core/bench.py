@@ -80,8 +80,19 @@ def _child(workload: str, preset: str, out_dir: str, result: str) -> None:
     t0 = time.perf_counter()
     report = reconstruct(workload, load_preset(preset), out_dir=out_dir, truth_path=Path(workload) / "truth.ply")
     wall = time.perf_counter() - t0
-    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # kilobytes on Linux
-    write_json_atomic(Path(result), {"report": report, "wall_s": round(wall, 3), "peak_memory_mb": round(peak_mb, 1)})
+    write_json_atomic(Path(result), {"report": report, "wall_s": round(wall, 3), "peak_memory_mb": round(peak_mb(), 1)})
+
+
+def peak_mb() -> float:
+    """This process's peak resident memory. /proc's VmHWM belongs to the process's own address
+    space (ru_maxrss also counts the parent's memory at fork, which Linux keeps across exec)."""
+    try:
+        for line in open("/proc/self/status"):
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / (1024.0 if sys.platform != "darwin" else 1024.0 ** 2)
 
 
 def in_process_frame_cost(workload: Path, preset: dict, frames: int = 60) -> dict:
@@ -113,12 +124,11 @@ def evaluate_timing(vertices: int = 200_000, faces: int = 100_000, repeats: int 
     import open3d as o3d
     from .evaluate import evaluate
 
-    def sphere(n_faces):
-        r = max(4, int(round(np.sqrt(n_faces / 2.0))))
-        return TriMesh.from_open3d(o3d.geometry.TriangleMesh.create_sphere(radius=0.1, resolution=r))
+    def sphere(resolution):  # Open3D's UV sphere: about 4 r^2 faces and 2 r^2 vertices
+        return TriMesh.from_open3d(o3d.geometry.TriangleMesh.create_sphere(radius=0.1, resolution=resolution))
 
-    truth = sphere(faces)
-    rec = sphere(2 * vertices)  # a UV sphere has about half as many vertices as faces
+    truth = sphere(max(4, int(round(np.sqrt(faces / 4.0)))))
+    rec = sphere(max(4, int(round(np.sqrt(vertices / 2.0)))))
     d = np.linalg.norm(rec.vertices, axis=1, keepdims=True)
     bump = 1 + 0.002 * np.sin(40 * rec.vertices[:, :1] / 0.1) * np.cos(30 * rec.vertices[:, 1:2] / 0.1)
     rec = TriMesh(rec.vertices / np.maximum(d, 1e-12) * 0.1 * bump, rec.faces)

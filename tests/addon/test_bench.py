@@ -1,0 +1,39 @@
+"""The benchmark runs end to end on a tiny workload (CI proves it works; no test depends on a time)."""
+
+import json
+
+import pytest
+
+
+def test_tiny_bench_writes_every_stage_and_reuses_its_workload(tmp_path):
+    from turntable_scanner.addon import cli
+    out = tmp_path / "bench"
+    assert cli.run(["bench", "--tiny", "--out", str(out)]) == cli.EXIT_OK
+    bench = json.loads((out / "bench.json").read_text())
+    assert bench["format"] == "turntable-bench" and bench["machine"]["cores"] >= 1
+    w = bench["workload"]
+    assert (w["poses"], w["frames"], w["reused"]) == (2, 24, False)
+    assert [r["preset"] for r in bench["presets"]] == ["default", "report-2020"]
+    for r in bench["presets"]:
+        assert r["frames"] == 48 and r["reconstruct_s"] > 0 and r["peak_memory_mb"] > 0
+        assert set(r["stages_s"]) == {"decode", "detect", "triangulate", "filter", "normals", "register", "mesh",
+                                      "evaluate"}
+        assert r["stages_s"]["register"] > 0 and r["forward_pct"] > 50  # two poses were registered and merged
+    assert bench["ratio_report2020_over_default"] > 0
+    assert bench["in_process_frame"]["frames"] > 0 and bench["in_process_frame"]["mean_ms"] > 0
+    assert bench["evaluate"]["truth_faces"] > 5000 and bench["evaluate"]["seconds"] > 0
+    assert "| default |" in (out / "bench.md").read_text()
+    assert cli.run(["bench", "--tiny", "--out", str(out), "--presets", "default"]) == cli.EXIT_OK
+    assert json.loads((out / "bench.json").read_text())["workload"]["reused"] is True
+
+
+@pytest.mark.render
+def test_eevee_timing_compares_each_variant_with_the_reference_stripe():
+    from turntable_scanner.addon.eevee_bench import VARIANTS, eevee_timing
+    from turntable_scanner.core.presets import load_preset, with_overrides
+    preset = with_overrides(load_preset("default"), **{"capture.resolution_percent": 8})
+    result = eevee_timing(preset, angles=(0.0,), variants=VARIANTS[:1] + VARIANTS[2:3])
+    ref, fast = result["variants"]
+    assert ref["name"] == "reference-16-samples" and fast["name"] == "rig-4-samples"
+    assert ref["points"] > 0 and fast["points"] > 0 and ref["seconds_per_frame"] > 0
+    assert fast["stripe_rms_px"] is not None and 0 <= fast["rows_differing_pct"] <= 100
