@@ -128,8 +128,24 @@ def render_html(report: dict, figures: list[tuple[str, str]]) -> str:
         for way in ("forward", "backward"):
             for k in ("mean", "rms", "p95", "max"):
                 rows.append((f"{way} {k} (% of L)", _fmt(acc[way].get(f"{k}_pct_L"))))
+        if "backward_scannable_pct" in acc:
+            rows += [("scannable surface (% of the truth seen by camera and laser in some frame)",
+                      _fmt(acc["scannable_fraction_pct"])),
+                     ("backward accuracy on the scannable surface %", _fmt(acc["backward_scannable_pct"]))]
         rows += [(k, _fmt(v)) for k, v in acc.items() if k.startswith(("precision", "recall", "fscore", "chamfer"))]
         parts.append(_table(rows))
+    reg = report.get("registration")
+    if reg:
+        parts.append(f"<h2>Registration ({html.escape(str(reg['mode']))})</h2>")
+        if reg.get("excluded"):
+            parts.append(f"<p style='color:#cc3311'><b>Left out of the merge:</b> {html.escape(', '.join(reg['excluded']))}"
+                         " (ambiguous or failed alignment)</p>")
+        head = ("pose", "status", "method", "fitness", "RMSE % of L", "rotation error deg", "translation error % of L",
+                "note")
+        body = "".join("<tr>" + "".join(f"<td>{html.escape(str(_fmt(c)))}</td>" for c in (
+            p["scan"], p["status"], p.get("method"), p.get("fitness"), p.get("rmse_pct_L"), p.get("rotation_error_deg", "-"),
+            p.get("translation_error_pct_L", "-"), p.get("message", ""))) + "</tr>" for p in reg["poses"])
+        parts.append("<table><tr>" + "".join(f"<th>{h}</th>" for h in head) + f"</tr>{body}</table>")
     else:
         parts.append("<p>No ground truth given: accuracy not measured.</p>")
     for title, png in figures:
