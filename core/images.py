@@ -1,7 +1,7 @@
 """Reading frames from disk, with errors that name the frame.
 
-`read_raw` returns the stored pixels as they are (uint8/uint16/float, uncompressed TIFFs mapped
-from the file without a copy); `read_frame` converts them to linear float RGB. The stripe
+`read_raw` returns the stored pixels as they are (uint8/uint16/float; uncompressed TIFFs read in
+one call, without decoding); `read_frame` converts them to linear float RGB. The stripe
 detector works on the raw pixels and converts only the few above its threshold (core.detect).
 """
 
@@ -65,7 +65,7 @@ def read_raw(path, width: int | None = None, height: int | None = None, encoding
     """The frame's stored pixels, checked to be RGB of the scan's size.
 
     16-bit TIFF (what the Blender rig and the analytic renderer write, linear) is read with
-    tifffile, memory-mapped when uncompressed; PNG and JPEG (real cameras, 8-bit) with imageio.
+    tifffile (uncompressed ones in one read, no decoding); PNG and JPEG (real cameras, 8-bit) with imageio.
     `orient` (scan.json image.orient) turns the stored frame (a view) before its size is checked.
     """
     path = Path(path)
@@ -97,10 +97,11 @@ def _read_tiff(path: Path) -> np.ndarray:
     import tifffile
     with tifffile.TiffFile(path) as tf:
         page = tf.pages[0]
-        if page.is_memmappable:  # uncompressed and contiguous: map the file, no decode
-            return np.memmap(path, dtype=page.dtype.newbyteorder(tf.byteorder), mode="r",
-                             offset=page.dataoffsets[0], shape=page.shape)
-        return page.asarray()
+        if page.is_memmappable:  # uncompressed and contiguous: one read, no decode (faster than a memmap's page faults)
+            dtype, offset, shape = page.dtype.newbyteorder(tf.byteorder), page.dataoffsets[0], page.shape
+        else:
+            return page.asarray()
+    return np.fromfile(path, dtype=dtype, count=int(np.prod(shape)), offset=offset).reshape(shape)
 
 
 def read_frame(path, width: int | None = None, height: int | None = None, encoding: str = "linear",

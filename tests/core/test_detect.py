@@ -104,12 +104,12 @@ def test_detection_on_stored_pixels_equals_detection_on_the_converted_frame(dtyp
     assert np.array_equal(fast.confidence, slow.confidence)
 
 
-def test_uncompressed_tiff_frames_are_mapped_and_read_like_compressed_ones(tmp_path):
+def test_uncompressed_tiff_frames_read_like_compressed_ones(tmp_path):
     from turntable_scanner.core.images import read_frame, read_raw
     from turntable_scanner.core.simulate import write_frame
     img = synthetic_stripe_image([50.0] * 30, noise=0.01)
     write_frame(tmp_path / "a.tif", img, "deflate")
     write_frame(tmp_path / "b.tif", img, "none")
-    assert isinstance(read_raw(tmp_path / "b.tif").pixels, np.memmap)
+    assert read_raw(tmp_path / "b.tif").pixels.dtype == np.uint16
     assert (tmp_path / "b.tif").stat().st_size > (tmp_path / "a.tif").stat().st_size
     assert np.array_equal(read_frame(tmp_path / "a.tif"), read_frame(tmp_path / "b.tif"))
