@@ -4,7 +4,12 @@ Two detectors, chosen by name in a preset (`reconstruct.detector`):
 - `subpixel` (default): every run of pixels above threshold in a row is a candidate stripe; its
   centre is the centre of gravity of (intensity - threshold) over the run. On a saturated stripe the
   run is a flat plateau and the weighted centre stays on its middle, where 3-point peak fits err by
-  1-2 px. Runs of the wrong width, or with no neighbour in the adjacent rows, are rejected.
+  1-2 px. Runs of the wrong width, or with no neighbour in the adjacent rows, are rejected; so are
+  one-sided runs (`two_sided`): a run whose brightest pixel is its first or its last (and not both,
+  as on a flat plateau) rises to an edge and stops there: the stripe was cut (by a depth edge or a
+  shadow edge), and its centre of gravity lies off the stripe's centre by up to its width (on the
+  bird bath's three poses, 400 x 3 frames at 960 x 540, one-sided runs were 10 % of the runs and
+  held 98 % of the points more than 0.5 % of L off the true surface).
 - `report2020`: the 2020 report exactly: 8-bit intensity max(R - 0.5 G - 0.5 B, 0), horizontal
   Gaussian window of length 5, the row's maximum if above the threshold (140) and a local maximum,
   at the pixel centre (no sub-pixel).
@@ -20,6 +25,9 @@ from scipy.ndimage import gaussian_filter1d
 from .images import RawFrame, linear_to_srgb
 
 DETECTORS = ("subpixel", "report2020")
+# two_sided: an end pixel within this fraction of the run's peak counts as being at the peak (the
+# pixels of a saturated plateau differ by sensor noise only)
+AT_PEAK = 0.95
 
 
 @dataclass(frozen=True)
@@ -101,22 +109,24 @@ def stripe_pixels(frame: RawFrame, threshold: float, background: RawFrame | None
 
 def detect_subpixel(intensity: np.ndarray, threshold: float = 0.08, min_width: int = 1,
                     max_width: int = 30, row_step: int = 1, max_jump: float = 3.0,
-                    min_support: int = 1) -> StripePoints:
+                    min_support: int = 1, two_sided: bool = False) -> StripePoints:
     """Plateau-centred centre of gravity of every above-threshold run in each row.
 
     threshold is on the linear intensity scale (0..1). A run is kept when its width is within
-    [min_width, max_width] and at least `min_support` of the rows `row_step` above and below hold a
-    run within `max_jump` px (continuity).
+    [min_width, max_width], its profile is two-sided if `two_sided` (not the peak at one end only:
+    the stripe falls off on both sides, not cut by an edge), and at least `min_support` of the rows
+    `row_step` above and below hold a run within `max_jump` px (continuity).
     """
     img = intensity[::row_step] if row_step > 1 else intensity
     flat = np.ascontiguousarray(img).ravel()
     idx = np.flatnonzero(flat > threshold)
-    return subpixel_runs(idx, flat[idx], img.shape, threshold, min_width, max_width, row_step, max_jump, min_support)
+    return subpixel_runs(idx, flat[idx], img.shape, threshold, min_width, max_width, row_step, max_jump, min_support,
+                         two_sided)
 
 
 def subpixel_runs(idx: np.ndarray, val: np.ndarray, shape: tuple[int, int], threshold: float,
                   min_width: int = 1, max_width: int = 30, row_step: int = 1, max_jump: float = 3.0,
-                  min_support: int = 1) -> StripePoints:
+                  min_support: int = 1, two_sided: bool = False) -> StripePoints:
     """detect_subpixel on the above-threshold pixels only: sorted flat indices into an image of
     `shape` (rows row_step apart) and their intensities."""
     h, w = shape
@@ -135,6 +145,9 @@ def subpixel_runs(idx: np.ndarray, val: np.ndarray, shape: tuple[int, int], thre
     width = np.diff(np.append(starts, idx.size))
     centre = s1 / s0 + 0.5  # pixel index -> continuous u of the pixel centre
     keep = (width >= min_width) & (width <= max_width)
+    if two_sided:  # one-sided: the peak at one end of the run only (the profile rises to an edge and stops)
+        ends = starts + width - 1
+        keep &= (val[starts] >= AT_PEAK * peak) == (val[ends] >= AT_PEAK * peak)
     rows, u, peak = row[starts][keep], centre[keep], peak[keep]
     if rows.size and min_support > 0 and h > 1:
         rows_keep = _continuity(rows, u, h, w, max_jump, min_support)
@@ -185,7 +198,8 @@ def detect_frame(frame: RawFrame, settings: dict, background: RawFrame | None = 
         threshold = float(settings.get("threshold", 0.08))
         idx, val, shape = stripe_pixels(frame, threshold, background, step, color)
         return subpixel_runs(idx, val, shape, threshold, min_width=int(settings.get("min_width", 1)),
-                             max_width=int(settings.get("max_width", 30)), row_step=step)
+                             max_width=int(settings.get("max_width", 30)), row_step=step,
+                             two_sided=bool(settings.get("two_sided", False)))
     back = None if background is None else background.linear()
     return detect(stripe_intensity(frame.linear(), back, color), settings)
 
@@ -197,7 +211,8 @@ def detect(intensity: np.ndarray, settings: dict) -> StripePoints:
     if name == "subpixel":
         return detect_subpixel(intensity, threshold=float(settings.get("threshold", 0.08)),
                                min_width=int(settings.get("min_width", 1)),
-                               max_width=int(settings.get("max_width", 30)), row_step=step)
+                               max_width=int(settings.get("max_width", 30)), row_step=step,
+                               two_sided=bool(settings.get("two_sided", False)))
     if name == "report2020":
         return detect_report2020(intensity, threshold=float(settings.get("threshold", 140.0)),
                                  window=int(settings.get("window", 5)), row_step=step)

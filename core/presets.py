@@ -47,6 +47,7 @@ SCHEMA = {
         "window": (int, 1, 99),
         "min_width": (int, 1, 1000),
         "max_width": (int, 1, 1000),
+        "two_sided": (bool,),  # subpixel: reject runs whose peak is an end pixel (a stripe cut by an edge)
         "pixel_skip": (int, 1, 64),
         "image_skip": (int, 1, 64),
         "floor_margin_pct": (float, 0.0, 20.0),

@@ -113,3 +113,38 @@ def test_uncompressed_tiff_frames_are_mapped_and_read_like_compressed_ones(tmp_p
     assert isinstance(read_raw(tmp_path / "b.tif").pixels, np.memmap)
     assert (tmp_path / "b.tif").stat().st_size > (tmp_path / "a.tif").stat().st_size
     assert np.array_equal(read_frame(tmp_path / "a.tif"), read_frame(tmp_path / "b.tif"))
+
+
+@pytest.mark.parametrize("peak", [0.8, 3.0], ids=["unsaturated", "saturated"])
+def test_stripe_cut_by_an_edge_is_rejected_not_biased(peak):
+    """A stripe crossing a depth edge: on the rows where the foreground's silhouette cuts the
+    stripe's profile (the background behind it unlit), the cut run's centre of gravity lies off the
+    true centre by up to a pixel and more; the two-sided test drops those runs and keeps the rest."""
+    rng = np.random.default_rng(3)
+    centres = rng.uniform(80, 120, 60)
+    img = synthetic_stripe_image(centres, peak=peak, sigma=1.5, noise=1 / 255)
+    shift = rng.integers(0, 2, centres.size)  # the edge 0-1 px before the centre
+    cut = np.zeros(centres.size, bool)
+    cut[20:40] = True
+    for r in range(20, 30):  # the silhouette: beyond it, the unlit background
+        img[r, int(np.floor(centres[r])) - shift[r]:, 0] = 0.0
+    for r in range(30, 40):  # cut from the other side
+        img[r, :int(np.floor(centres[r])) + 1 + shift[r], 0] = 0.0
+    intensity = stripe_intensity(img)
+    naive = detect_subpixel(intensity, threshold=0.08, min_width=2, min_support=0)
+    naive_err = np.abs(naive.u - centres[naive.rows])
+    assert naive_err[cut[naive.rows]].max() > 0.5  # what the cut does without the test
+    found = detect_subpixel(intensity, threshold=0.08, min_width=2, min_support=0, two_sided=True)
+    assert set(found.rows) == set(np.flatnonzero(~cut))  # every whole profile kept, every cut one dropped
+    assert np.abs(found.u - centres[found.rows]).max() < 0.1
+
+
+def test_two_sided_keeps_flat_plateaus_and_is_a_preset_setting():
+    img = np.zeros((20, 200, 3), np.float32)
+    img[:, 40:43, 0] = 1.0  # a hard-edged plateau: symmetric, its centre is its middle
+    assert np.allclose(detect_subpixel(stripe_intensity(img), threshold=0.1, two_sided=True).u, 41.5)
+    ramp = np.zeros((20, 200, 3), np.float32)
+    ramp[:, 60:64, 0] = [0.2, 0.4, 0.6, 0.8]  # rises to an edge: one-sided
+    for two_sided, n in ((False, 20), (True, 0)):
+        settings = {"detector": "subpixel", "threshold": 0.1, "two_sided": two_sided}
+        assert len(detect(stripe_intensity(ramp), settings)) == n
