@@ -32,9 +32,16 @@ def statistical_outliers(points: np.ndarray, k: int = 20, std_ratio: float = 2.0
     return keep
 
 
-def small_clusters(points: np.ndarray, radius: float, min_fraction: float = 0.01) -> np.ndarray:
+def small_clusters(points: np.ndarray, radius: float, min_fraction: float = 0.01,
+                   frames: np.ndarray | None = None, min_frames: int = 0) -> np.ndarray:
     """Keep points in connected components (links shorter than radius) holding at least
     min_fraction of all points: drops isolated clumps of outliers.
+
+    With `frames` (the frame index of each point) and min_frames > 0, a smaller component is kept
+    too when its points come from at least min_frames distinct frames: the stripe swept over it in
+    that many turntable steps, so it is a patch of surface at least that many stripe gaps wide (the
+    inside of a vase's neck seen through its opening, a bird bath's thin ornaments), where a clump
+    of specks or a stray reflection comes from a frame or two.
     """
     from scipy.sparse.csgraph import connected_components
     if len(points) == 0:
@@ -45,7 +52,11 @@ def small_clusters(points: np.ndarray, radius: float, min_fraction: float = 0.01
     graph = coo_matrix((np.ones(len(pairs), bool), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
     _, labels = connected_components(graph, directed=False)
     counts = np.bincount(labels)
-    return counts[labels] >= max(1, int(min_fraction * n))
+    keep = counts >= max(1, int(min_fraction * n))
+    if frames is not None and min_frames > 0:
+        pairs = np.unique(np.stack([labels, np.asarray(frames)], axis=1), axis=0)
+        keep |= np.bincount(pairs[:, 0], minlength=len(counts)) >= min_frames
+    return keep[labels]
 
 
 def oriented_normals(points: np.ndarray, viewpoints: np.ndarray, k: int = 16,

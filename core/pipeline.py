@@ -272,7 +272,8 @@ def laser_consistency(c: Cloud, normals: np.ndarray, units: str = "m") -> dict |
 
 def clean_cloud(c: Cloud, settings: dict, scale: float, link: float | None = None) -> tuple[Cloud, dict]:
     """The report's k-NN density outlier removal, optional statistical removal, then removal of
-    small isolated clusters (components linked within `link`, default 2 x the sampling scale)."""
+    small isolated clusters (components linked within `link`, default 2 x the sampling scale), but
+    for those seen in at least `cluster_min_frames` frames (cloud.small_clusters)."""
     counts = {"in_volume": len(c)}
     k = int(settings.get("outlier_k", 8))
     if k > 0 and len(c) > k:
@@ -284,7 +285,8 @@ def clean_cloud(c: Cloud, settings: dict, scale: float, link: float | None = Non
         counts["after_statistical_filter"] = len(c)
     frac = float(settings.get("cluster_min_fraction", 0.0))
     if frac > 0 and len(c):
-        c = c.subset(cloudmod.small_clusters(c.points, radius=link or 2.0 * scale, min_fraction=frac))
+        c = c.subset(cloudmod.small_clusters(c.points, radius=link or 2.0 * scale, min_fraction=frac, frames=c.frame,
+                                             min_frames=int(settings.get("cluster_min_frames", 0))))
     counts["after_cluster_filter"] = len(c)
     return c, counts
 

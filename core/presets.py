@@ -54,6 +54,7 @@ SCHEMA = {
         "outlier_k": (int, 0, 200),
         "outlier_std": (float, 0.1, 100.0),
         "cluster_min_fraction": (float, 0.0, 0.5),
+        "cluster_min_frames": (int, 0, 100000),  # a smaller cluster seen in this many frames is kept (0: off)
         "normal_k": (int, 3, 200),
         "normal_radius": (float, 0.1, 20.0),
         "mesher": (str, ("poisson", "delaunay", "alpha", "ball_pivoting", "grid")),
