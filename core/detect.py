@@ -115,7 +115,9 @@ def detect_subpixel(intensity: np.ndarray, threshold: float = 0.08, min_width: i
     threshold is on the linear intensity scale (0..1). A run is kept when its width is within
     [min_width, max_width], its profile is two-sided if `two_sided` (not the peak at one end only:
     the stripe falls off on both sides, not cut by an edge), and at least `min_support` of the rows
-    `row_step` above and below hold a run within `max_jump` px (continuity).
+    `row_step` above and below hold a run within `max_jump` px plus half this run's width
+    (continuity: a stripe running steeply across the image, as inside a vase's neck seen through its
+    opening, moves by about its run's width from row to row; an isolated speck has no run near it).
     """
     img = intensity[::row_step] if row_step > 1 else intensity
     flat = np.ascontiguousarray(img).ravel()
@@ -148,17 +150,18 @@ def subpixel_runs(idx: np.ndarray, val: np.ndarray, shape: tuple[int, int], thre
     if two_sided:  # one-sided: the peak at one end of the run only (the profile rises to an edge and stops)
         ends = starts + width - 1
         keep &= (val[starts] >= AT_PEAK * peak) == (val[ends] >= AT_PEAK * peak)
-    rows, u, peak = row[starts][keep], centre[keep], peak[keep]
+    rows, u, peak, width = row[starts][keep], centre[keep], peak[keep], width[keep]
     if rows.size and min_support > 0 and h > 1:
-        rows_keep = _continuity(rows, u, h, w, max_jump, min_support)
+        rows_keep = _continuity(rows, u, h, w, max_jump + 0.5 * (width - 1), min_support)
         rows, u, peak = rows[rows_keep], u[rows_keep], peak[rows_keep]
     confidence = np.clip((peak - threshold) / max(threshold, 1e-6), 0.0, 1.0)
     return StripePoints((rows * row_step).astype(np.int32), u, confidence)
 
 
 def _continuity(rows, u, h, w, max_jump, min_support):
-    """Keep runs that have a run in an adjacent row within max_jump px (rows sorted, then u)."""
-    stride = w + 4 * max_jump + 8  # one row's keys never reach the next row's
+    """Keep runs that have a run in an adjacent row within max_jump px (a number or one per run;
+    rows sorted, then u)."""
+    stride = w + 4 * np.max(max_jump) + 8  # one row's keys never reach the next row's
     keys = rows * stride + u
     support = np.zeros(rows.size, int)
     for dr in (-1, 1):
