@@ -148,3 +148,17 @@ def test_two_sided_keeps_flat_plateaus_and_is_a_preset_setting():
     for two_sided, n in ((False, 20), (True, 0)):
         settings = {"detector": "subpixel", "threshold": 0.1, "two_sided": two_sided}
         assert len(detect(stripe_intensity(ramp), settings)) == n
+
+
+def test_stripe_running_steeply_across_the_image_is_kept():
+    """A stripe at a grazing view (inside a vase's neck) crosses each row at a slant: its centre
+    moves 5 px from row to row, more than max_jump, but by less than its run's width."""
+    rows = np.arange(40)
+    centres = 20.0 + 5.0 * rows + 0.3
+    u = np.arange(260) + 0.5
+    across = (u[None, :] - centres[:, None]) / np.sqrt(1 + 5.0 ** 2)  # distance from the line
+    img = np.zeros((40, 260, 3), np.float32)
+    img[..., 0] = 0.8 * np.exp(-0.5 * (across / 0.5) ** 2)
+    found = detect_subpixel(stripe_intensity(img), threshold=0.08, min_width=2, max_jump=3.0)
+    assert set(found.rows) == set(rows)
+    assert np.abs(found.u - centres[found.rows]).max() < 0.05
