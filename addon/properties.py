@@ -33,11 +33,12 @@ FIELDS = {
     "laser_color": "rig.laser_color", "ambient": "rig.ambient", "albedo": "rig.albedo",
     "turntable_margin": "rig.turntable_margin",
     "detector": "reconstruct.detector", "threshold": "reconstruct.threshold", "window": "reconstruct.window",
-    "min_width": "reconstruct.min_width", "max_width": "reconstruct.max_width",
+    "min_width": "reconstruct.min_width", "max_width": "reconstruct.max_width", "two_sided": "reconstruct.two_sided",
     "pixel_skip": "reconstruct.pixel_skip", "image_skip": "reconstruct.image_skip",
     "floor_margin_pct": "reconstruct.floor_margin_pct", "outlier_k": "reconstruct.outlier_k",
     "outlier_std": "reconstruct.outlier_std", "statistical_k": "reconstruct.statistical_k",
-    "cluster_min_fraction": "reconstruct.cluster_min_fraction", "normal_k": "reconstruct.normal_k",
+    "cluster_min_fraction": "reconstruct.cluster_min_fraction",
+    "cluster_min_frames": "reconstruct.cluster_min_frames", "normal_k": "reconstruct.normal_k",
     "mesher": "reconstruct.mesher", "poisson_depth": "reconstruct.poisson_depth",
     "poisson_trim": "reconstruct.poisson_trim", "alpha": "reconstruct.alpha",
     "grid_max_edge": "reconstruct.grid_max_edge", "delaunay_alpha": "reconstruct.delaunay_alpha",
@@ -181,6 +182,9 @@ class ScannerSettings(bpy.types.PropertyGroup):
                         description="Gaussian window length (Report 2020 detector)")
     min_width: IntProperty(name="Min Width", default=_d("reconstruct", "min_width", 1), min=1, max=1000)
     max_width: IntProperty(name="Max Width", default=_d("reconstruct", "max_width", 30), min=1, max=1000)
+    two_sided: BoolProperty(name="Two-Sided Runs", default=_d("reconstruct", "two_sided", False),
+                            description="Drop stripe runs whose peak is at one end (a stripe cut by a depth or "
+                                        "shadow edge: its centre is biased)")
     pixel_skip: IntProperty(name="Pixel Skip", default=_d("reconstruct", "pixel_skip", 1), min=1, max=64,
                             description="Use every n-th image row")
     image_skip: IntProperty(name="Image Skip", default=_d("reconstruct", "image_skip", 1), min=1, max=64,
@@ -195,6 +199,9 @@ class ScannerSettings(bpy.types.PropertyGroup):
     cluster_min_fraction: FloatProperty(name="Min Cluster", default=_d("reconstruct", "cluster_min_fraction", 0.0),
                                         min=0.0, max=0.5, description="Drop isolated clusters smaller than this "
                                                                       "fraction of the cloud")
+    cluster_min_frames: IntProperty(name="Keep if Frames", default=_d("reconstruct", "cluster_min_frames", 0),
+                                    min=0, max=100000, description="Keep a smaller cluster measured in at least "
+                                                                   "this many frames (surface, not a clump; 0: off)")
     normal_k: IntProperty(name="Normal k", default=_d("reconstruct", "normal_k", 16), min=3, max=200)
     mesher: EnumProperty(name="Mesher", default=_d("reconstruct", "mesher", "poisson"),
                          items=[("poisson", "Poisson", "Open3D screened Poisson, trimmed to the measured points"),

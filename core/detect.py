@@ -5,11 +5,11 @@ Two detectors, chosen by name in a preset (`reconstruct.detector`):
   centre is the centre of gravity of (intensity - threshold) over the run. On a saturated stripe the
   run is a flat plateau and the weighted centre stays on its middle, where 3-point peak fits err by
   1-2 px. Runs of the wrong width, or with no neighbour in the adjacent rows, are rejected; so are
-  one-sided runs (`two_sided`): a run whose brightest pixel is its first or its last (and not both,
-  as on a flat plateau) rises to an edge and stops there: the stripe was cut (by a depth edge or a
-  shadow edge), and its centre of gravity lies off the stripe's centre by up to its width (on the
-  bird bath's three poses, 400 x 3 frames at 960 x 540, one-sided runs were 10 % of the runs and
-  held 98 % of the points more than 0.5 % of L off the true surface).
+  one-sided runs cut by an edge (`two_sided`): a run whose brightest pixel is its first or its last
+  (and not both, as on a flat plateau), with next to nothing past it (CUT_FRACTION), rises to an
+  edge and stops there: the stripe was cut (by a depth edge or a shadow edge), and its centre of
+  gravity lies off the stripe's centre by up to its width (the bird bath on its side, 400 frames
+  at 960 x 540: 11 % of the runs, holding 96 % of the points more than 0.5 % of L off the surface).
 - `report2020`: the 2020 report exactly: 8-bit intensity max(R - 0.5 G - 0.5 B, 0), horizontal
   Gaussian window of length 5, the row's maximum if above the threshold (140) and a local maximum,
   at the pixel centre (no sub-pixel).
@@ -28,6 +28,11 @@ DETECTORS = ("subpixel", "report2020")
 # two_sided: an end pixel within this fraction of the run's peak counts as being at the peak (the
 # pixels of a saturated plateau differ by sensor noise only)
 AT_PEAK = 0.95
+# two_sided: a one-sided run is cut by an edge when the pixel past its peak end holds less than this
+# fraction of the peak: the profile stops dead, which no stripe of sigma >= 1 px does (from its peak
+# it keeps at least exp(-1.5^2 / 2) = 0.32 of it one pixel further); one that fades out (a dim
+# stripe at grazing incidence, just above the threshold) is kept
+CUT_FRACTION = 0.05
 
 
 @dataclass(frozen=True)
@@ -107,6 +112,18 @@ def stripe_pixels(frame: RawFrame, threshold: float, background: RawFrame | None
     return idx[keep], val[keep], (h, w)
 
 
+def pixel_intensity(frame: RawFrame, flat: np.ndarray, background: RawFrame | None = None, row_step: int = 1,
+                    color=(1.0, 0.0, 0.0)) -> np.ndarray:
+    """stripe_intensity of a few pixels of a stored frame (flat indices into its rows row_step apart)."""
+    px = frame.pixels[::row_step] if row_step > 1 else frame.pixels
+    rows, cols = np.divmod(np.asarray(flat), px.shape[1])
+    back = None
+    if background is not None:
+        bpx = background.pixels[::row_step] if row_step > 1 else background.pixels
+        back = background.linear(bpx[rows, cols, :3])
+    return stripe_intensity(frame.linear(px[rows, cols, :3]), back, color)
+
+
 def detect_subpixel(intensity: np.ndarray, threshold: float = 0.08, min_width: int = 1,
                     max_width: int = 30, row_step: int = 1, max_jump: float = 3.0,
                     min_support: int = 1, two_sided: bool = False) -> StripePoints:
@@ -123,14 +140,16 @@ def detect_subpixel(intensity: np.ndarray, threshold: float = 0.08, min_width: i
     flat = np.ascontiguousarray(img).ravel()
     idx = np.flatnonzero(flat > threshold)
     return subpixel_runs(idx, flat[idx], img.shape, threshold, min_width, max_width, row_step, max_jump, min_support,
-                         two_sided)
+                         two_sided, lambda i: flat[i])
 
 
 def subpixel_runs(idx: np.ndarray, val: np.ndarray, shape: tuple[int, int], threshold: float,
                   min_width: int = 1, max_width: int = 30, row_step: int = 1, max_jump: float = 3.0,
-                  min_support: int = 1, two_sided: bool = False) -> StripePoints:
+                  min_support: int = 1, two_sided: bool = False, intensity_at=None) -> StripePoints:
     """detect_subpixel on the above-threshold pixels only: sorted flat indices into an image of
-    `shape` (rows row_step apart) and their intensities."""
+    `shape` (rows row_step apart) and their intensities. `intensity_at(flat indices)` gives the
+    intensity of other pixels, for the two-sided test (the pixel past a one-sided run's peak end);
+    without it, every one-sided run counts as cut."""
     h, w = shape
     if idx.size == 0:
         return StripePoints.empty()
@@ -147,9 +166,18 @@ def subpixel_runs(idx: np.ndarray, val: np.ndarray, shape: tuple[int, int], thre
     width = np.diff(np.append(starts, idx.size))
     centre = s1 / s0 + 0.5  # pixel index -> continuous u of the pixel centre
     keep = (width >= min_width) & (width <= max_width)
-    if two_sided:  # one-sided: the peak at one end of the run only (the profile rises to an edge and stops)
+    if two_sided:  # one-sided (the peak at one end of the run only) and cut there by an edge
         ends = starts + width - 1
-        keep &= (val[starts] >= AT_PEAK * peak) == (val[ends] >= AT_PEAK * peak)
+        at_start, at_end = val[starts] >= AT_PEAK * peak, val[ends] >= AT_PEAK * peak
+        one = np.flatnonzero(keep & (at_start != at_end))
+        if one.size:
+            past = np.where(at_end[one], idx[ends[one]] + 1, idx[starts[one]] - 1)  # the pixel past the peak end
+            pc = np.where(at_end[one], col[ends[one]] + 1, col[starts[one]] - 1)
+            inside = (pc >= 0) & (pc < w)
+            outside = np.zeros(one.size)
+            if intensity_at is not None and inside.any():
+                outside[inside] = intensity_at(past[inside])
+            keep[one[outside < CUT_FRACTION * peak[one]]] = False
     rows, u, peak, width = row[starts][keep], centre[keep], peak[keep], width[keep]
     if rows.size and min_support > 0 and h > 1:
         rows_keep = _continuity(rows, u, h, w, max_jump + 0.5 * (width - 1), min_support)
@@ -202,7 +230,8 @@ def detect_frame(frame: RawFrame, settings: dict, background: RawFrame | None = 
         idx, val, shape = stripe_pixels(frame, threshold, background, step, color)
         return subpixel_runs(idx, val, shape, threshold, min_width=int(settings.get("min_width", 1)),
                              max_width=int(settings.get("max_width", 30)), row_step=step,
-                             two_sided=bool(settings.get("two_sided", False)))
+                             two_sided=bool(settings.get("two_sided", False)),
+                             intensity_at=lambda i: pixel_intensity(frame, i, background, step, color))
     back = None if background is None else background.linear()
     return detect(stripe_intensity(frame.linear(), back, color), settings)
 

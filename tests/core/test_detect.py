@@ -139,7 +139,7 @@ def test_stripe_cut_by_an_edge_is_rejected_not_biased(peak):
     assert np.abs(found.u - centres[found.rows]).max() < 0.1
 
 
-def test_two_sided_keeps_flat_plateaus_and_is_a_preset_setting():
+def test_two_sided_keeps_flat_plateaus_and_fading_runs_and_is_a_preset_setting():
     img = np.zeros((20, 200, 3), np.float32)
     img[:, 40:43, 0] = 1.0  # a hard-edged plateau: symmetric, its centre is its middle
     assert np.allclose(detect_subpixel(stripe_intensity(img), threshold=0.1, two_sided=True).u, 41.5)
@@ -148,6 +148,8 @@ def test_two_sided_keeps_flat_plateaus_and_is_a_preset_setting():
     for two_sided, n in ((False, 20), (True, 0)):
         settings = {"detector": "subpixel", "threshold": 0.1, "two_sided": two_sided}
         assert len(detect(stripe_intensity(ramp), settings)) == n
+    ramp[:, 64, 0] = 0.09  # the same ramp fading out below the threshold: not cut by an edge, kept
+    assert len(detect(stripe_intensity(ramp), {"detector": "subpixel", "threshold": 0.1, "two_sided": True})) == 20
 
 
 def test_stripe_running_steeply_across_the_image_is_kept():
