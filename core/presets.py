@@ -47,12 +47,14 @@ SCHEMA = {
         "window": (int, 1, 99),
         "min_width": (int, 1, 1000),
         "max_width": (int, 1, 1000),
+        "two_sided": (bool,),  # subpixel: reject runs whose peak is an end pixel (a stripe cut by an edge)
         "pixel_skip": (int, 1, 64),
         "image_skip": (int, 1, 64),
         "floor_margin_pct": (float, 0.0, 20.0),
         "outlier_k": (int, 0, 200),
         "outlier_std": (float, 0.1, 100.0),
         "cluster_min_fraction": (float, 0.0, 0.5),
+        "cluster_min_frames": (int, 0, 100000),  # a smaller cluster seen in this many frames is kept (0: off)
         "normal_k": (int, 3, 200),
         "normal_radius": (float, 0.1, 20.0),
         "mesher": (str, ("poisson", "delaunay", "alpha", "ball_pivoting", "grid")),
