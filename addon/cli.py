@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 import traceback
 from pathlib import Path
 
@@ -350,13 +351,19 @@ def _bench(args) -> int:
         args.poses, args.frames, args.resolution, args.eval_size = 2, 24, 10, [20_000, 10_000]
     path, _, up = args.object.partition("@")
     spec = workload_spec(args.frames, args.poses, args.resolution, object_name=_object_name(path))
-    eevee = None
+    eevee, eevee_json = None, args.out / "eevee.json"
     if args.eevee:
         from ..core.presets import load_preset, with_overrides
+        from ..core.scan_format import write_json_atomic
         from .eevee_bench import VARIANTS, eevee_timing
         preset = with_overrides(load_preset("default"), **{"capture.resolution_percent": args.resolution})
-        eevee = eevee_timing(preset, angles=(0.0, 40.0) if args.tiny else (0.0, 37.0, 74.0),
+        eevee = eevee_timing(preset, angles=(0.0, 40.0) if args.tiny else (0.0, 37.0),
                              variants=VARIANTS[:3] if args.tiny else VARIANTS, progress_stream=sys.stderr)
+        eevee["created"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+        args.out.mkdir(parents=True, exist_ok=True)
+        write_json_atomic(eevee_json, eevee)
+    elif eevee_json.exists():  # Eevee's timing from an earlier `bench --eevee` (it takes minutes)
+        eevee = json.loads(eevee_json.read_text())
     bench = run_bench(load_trimesh(path, up or "+Z"), args.out, spec, presets=args.presets,
                       eval_size=tuple(args.eval_size), progress_stream=sys.stderr, eevee=eevee)
     print(markdown(bench))

@@ -85,7 +85,8 @@ VARIANTS = (
      _set(taa_render_samples=1, shadow_ray_count=1, shadow_step_count=1)),
     ("1-sample-shadow-res-0.5", "1 sample, shadow_resolution_scale 0.5",
      _set(taa_render_samples=1, shadow_resolution_scale=0.5)),
-    ("1-sample-probe-64", "1 sample, world probe_resolution 64", _chain(_set(taa_render_samples=1), _probe("64"))),
+    ("1-sample-probe-1024", "1 sample, world probe_resolution 1024 (Blender's default; the rig uses 128, the least)",
+     _chain(_set(taa_render_samples=1), _probe("1024"))),
     ("1-sample-no-shadows", "1 sample, use_shadows off (WRONG: the laser lights what the object hides)",
      _set(taa_render_samples=1, use_shadows=False)),
     ("1-sample-tiff-uncompressed", "1 sample, TIFF 16 without compression", _chain(_set(taa_render_samples=1),
@@ -108,7 +109,11 @@ def eevee_timing(preset: dict, angles=(0.0, 37.0, 74.0, 111.0), variants=VARIANT
     with tempfile.TemporaryDirectory() as tmp:
         for name, description, change in variants:
             rigmod.configure_render(scene, preset, w, h)
-            change(scene)
+            try:
+                change(scene)
+            except (TypeError, AttributeError, ValueError) as exc:  # a setting this Blender lacks
+                out.append({"name": name, "description": description, "error": str(exc)})
+                continue
             ext = {"OPEN_EXR": ".exr", "PNG": ".png"}.get(scene.render.image_settings.file_format, ".tif")
             times, stripes = [], []
             for i, angle in enumerate((angles[0], *angles)):  # the first render warms up and is not timed

@@ -63,6 +63,15 @@ def make_workload(mesh: TriMesh, out_dir, spec: dict, progress_stream=None) -> t
     return wdir, {**info, "generated_s": generated, "reused": False}
 
 
+def warm_page_cache(workload: Path) -> None:
+    """Read every frame once before timing, so each preset starts with the frames in the page
+    cache (otherwise the first preset pays for the disk and the second does not)."""
+    for path in sorted(Path(workload).glob("scan_*/frames/*.tif")):
+        with open(path, "rb") as fh:
+            while fh.read(1 << 24):
+                pass
+
+
 def run_preset(workload: Path, preset: str, out_dir: Path) -> dict:
     """Reconstruct the workload with a preset in a fresh process; its report and peak memory."""
     out_dir = Path(out_dir)
@@ -166,6 +175,7 @@ def run_bench(mesh: TriMesh, out_dir, spec: dict, presets=("default", "report-20
     workload, winfo = make_workload(mesh, out_dir, spec, progress_stream)
     say(f"bench: workload {winfo['poses']} poses x {winfo['frames']} frames at {winfo['image'][0]}x{winfo['image'][1]}"
         f" ({'reused' if winfo['reused'] else 'rendered'})")
+    warm_page_cache(workload)
     results = []
     for name in presets:
         say(f"bench: reconstructing with {name} ...")
@@ -205,10 +215,14 @@ def markdown(bench: dict) -> str:
               f"evaluate: {e['mesh_vertices']} vertices vs {e['truth_faces']} faces in {e['seconds']} s"]
     if bench.get("eevee"):
         lines += ["", "Eevee seconds per frame at {}x{} (first frame excluded):".format(*bench["eevee"]["image"]), "",
-                  "| settings | s/frame | stripe vs reference (px RMS) | changes |", "|---|---|---|---|"]
+                  "| settings | s/frame | stripe vs reference (px RMS) | rows with a stripe in only one (%) | changes |",
+                  "|---|---|---|---|---|"]
         for v in bench["eevee"]["variants"]:
+            if "error" in v:
+                lines.append(f"| {v['name']} | - | - | - | not run: {v['error']} |")
+                continue
             lines.append(f"| {v['name']} | {v['seconds_per_frame']:.2f} | {_num(v.get('stripe_rms_px'), 3)} | "
-                         f"{v['description']} |")
+                         f"{_num(v.get('rows_differing_pct'), 1)} | {v['description']} |")
     return "\n".join(lines) + "\n"
 
 
