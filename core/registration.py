@@ -22,7 +22,6 @@ from scipy.spatial import cKDTree
 
 # scales as fractions of the reference cloud's longest axis L: (voxel, correspondence distance)
 ICP_LEVELS = ((0.04, 0.12), (0.02, 0.06), (0.01, 0.03), (0.004, 0.012))
-ICP_MAX_SOURCE = 8000  # source points per ICP level (the target keeps all its points)
 FINAL_DISTANCE = 0.012  # fitness and RMSE are measured at this distance (fraction of L)
 MIN_FITNESS = 0.25
 MAX_RMSE = 0.003  # fraction of L (point-to-plane)
@@ -132,7 +131,6 @@ class Refiner:
         self.levels = []
         for voxel, dist in ICP_LEVELS:
             s, _ = voxel_down(src.points, src.normals, voxel * L)
-            s = s[::max(1, len(s) // ICP_MAX_SOURCE)]  # an even subset moves as the whole does
             t, tn = voxel_down(tgt.points, tgt.normals, voxel * L)
             self.levels.append((s, t, tn, cKDTree(t), dist * L))
         self.final_src, _, self.final_n, self.final_tree, _ = self.levels[-1]
