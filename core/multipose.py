@@ -156,9 +156,7 @@ def _mesh_and_report(stage_dir, out_dir, pts, nrm, attrs, pose_id, keep, aligns,
             outputs.update(pl.write_meshes(mesh, stage_dir))
     report = pl._report(scans[0], scan_dirs[0], out_dir, preset, builders[0], counts[0], None, mesh, timer,
                         time.perf_counter() - t_start, outputs)
-    report["scans"] = [{"dir": str(d.relative_to(out_dir)) if d.is_relative_to(out_dir) else str(d),
-                        "frames": len(s.frames), "frames_used": b.frames_done, "image": [s.camera.width, s.camera.height],
-                        "render": s.render, "pose": (s.source or {}).get("pose"), "rig": pl.rig_summary(s)}
+    report["scans"] = [{**pl.scan_entry(d, s, b, out_dir), "pose": (s.source or {}).get("pose")}
                        for d, s, b in zip(scan_dirs, scans, builders)]
     report["points"] = {"per_pose": counts, "merged": int(len(pts))}
     report["registration"] = registration_report

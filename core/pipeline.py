@@ -427,9 +427,7 @@ def _report(scan, scan_dir, out_dir, preset, builder, counts, scale, mesh, timer
         "units": scan.units,
         "preset": {"name": preset.get("name"), "reconstruct": settings, "capture": preset.get("capture", {}),
                    "rig": preset.get("rig", {})},
-        "scans": [{"dir": str(scan_dir.relative_to(out_dir)) if scan_dir.is_relative_to(out_dir) else str(scan_dir),
-                   "frames": len(scan.frames), "frames_used": builder.frames_done,
-                   "image": [scan.camera.width, scan.camera.height], "render": scan.render, "rig": rig_summary(scan)}],
+        "scans": [scan_entry(scan_dir, scan, builder, out_dir)],
         "points": counts,
         "sampling_scale": scale,
         "mesh": {"vertices": int(len(mesh.vertices)), "faces": int(len(mesh.faces))} if mesh is not None else None,
@@ -439,6 +437,13 @@ def _report(scan, scan_dir, out_dir, preset, builder, counts, scale, mesh, timer
         "outputs": {**outputs, "report_json": "report.json", "report_html": "report.html"},
         "machine": machine_info(),
     }
+
+
+def scan_entry(scan_dir: Path, scan: Scan, builder: CloudBuilder, out_dir: Path) -> dict:
+    """report.json `scans[]` entry of one scan: where, how many frames, image, render, rig."""
+    return {"dir": str(scan_dir.relative_to(out_dir)) if scan_dir.is_relative_to(out_dir) else str(scan_dir),
+            "frames": len(scan.frames), "frames_used": builder.frames_done,
+            "image": [scan.camera.width, scan.camera.height], "render": scan.render, "rig": rig_summary(scan)}
 
 
 def rig_summary(scan: Scan) -> dict:
