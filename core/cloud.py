@@ -43,14 +43,27 @@ def small_clusters(points: np.ndarray, radius: float, min_fraction: float = 0.01
     inside of a vase's neck seen through its opening, a bird bath's thin ornaments), where a clump
     of specks or a stray reflection comes from a frame or two.
     """
+    from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
     if len(points) == 0:
         return np.ones(0, bool)
-    pairs = cKDTree(points).query_pairs(radius, output_type="ndarray")
-    from scipy.sparse import coo_matrix
     n = len(points)
-    graph = coo_matrix((np.ones(len(pairs), bool), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    # points closer than radius / 4 (one small cubic cell) are linked at once; the cells' first
+    # points are linked when within radius (the links are thus exact to within 0.43 radius, and a
+    # turntable cloud, dense along its stripes, has a fifth fewer points to pair: `make bench`)
+    cell = np.floor((points - points.min(axis=0)) / (0.25 * radius))
+    span = cell.max(axis=0) + 1
+    if np.prod(span) < 2.0 ** 62:
+        cell = cell.astype(np.int64)
+        _, first, member = np.unique((cell[:, 0] * int(span[1]) + cell[:, 1]) * int(span[2]) + cell[:, 2],
+                                     return_index=True, return_inverse=True)
+    else:  # a radius tiny against the cloud's extent: every point is its own cell
+        first, member = np.arange(n), np.arange(n)
+    pairs = cKDTree(points[first]).query_pairs(radius, output_type="ndarray")
+    m = len(first)
+    graph = coo_matrix((np.ones(len(pairs), bool), (pairs[:, 0], pairs[:, 1])), shape=(m, m))
     _, labels = connected_components(graph, directed=False)
+    labels = labels[member.ravel()]
     counts = np.bincount(labels)
     keep = counts >= max(1, int(min_fraction * n))
     if frames is not None and min_frames > 0:

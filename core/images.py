@@ -1,7 +1,7 @@
 """Reading frames from disk, with errors that name the frame.
 
-`read_raw` returns the stored pixels as they are (uint8/uint16/float; uncompressed TIFFs read in
-one call, without decoding); `read_frame` converts them to linear float RGB. The stripe
+`read_raw` returns the stored pixels as they are (uint8/uint16/float; uncompressed TIFFs mapped
+from the page cache, without decoding); `read_frame` converts them to linear float RGB. The stripe
 detector works on the raw pixels and converts only the few above its threshold (core.detect).
 """
 
@@ -61,11 +61,13 @@ class RawFrame:
 
 
 def read_raw(path, width: int | None = None, height: int | None = None, encoding: str = "linear",
-             orient=()) -> RawFrame:
+             orient=(), layout: "TiffLayout | None" = None) -> RawFrame:
     """The frame's stored pixels, checked to be RGB of the scan's size.
 
     16-bit TIFF (what the Blender rig and the analytic renderer write, linear) is read with
-    tifffile (uncompressed ones in one read, no decoding); PNG and JPEG (real cameras, 8-bit) with imageio.
+    tifffile, uncompressed ones mapped straight from the page cache (no copy, no decoding); PNG and
+    JPEG (real cameras, 8-bit) with imageio. `layout` is the frame's TiffLayout when the caller has
+    read its header already (core.validate.check_frames), so the header is not parsed twice.
     `orient` (scan.json image.orient) turns the stored frame (a view) before its size is checked.
     """
     path = Path(path)
@@ -73,7 +75,7 @@ def read_raw(path, width: int | None = None, height: int | None = None, encoding
         raise InputError("frame file is missing", path)
     try:
         if path.suffix.lower() in (".tif", ".tiff"):
-            raw = _read_tiff(path)
+            raw = _read_tiff(path, layout)
         else:
             import imageio.v3 as iio
             raw = iio.imread(path)
@@ -93,15 +95,49 @@ def read_raw(path, width: int | None = None, height: int | None = None, encoding
     return RawFrame(raw, scale, encoding)
 
 
-def _read_tiff(path: Path) -> np.ndarray:
+@dataclass(frozen=True)
+class TiffLayout:
+    """Where a TIFF's first image lies: its shape and pixel type (with byte order), the byte offset
+    of its data when stored uncompressed in one piece (`offset`; None: it must be decoded), and the
+    byte where its data ends (a shorter file is truncated)."""
+
+    shape: tuple
+    dtype: str
+    offset: int | None
+    end: int
+
+
+def tiff_layout(path) -> TiffLayout:
+    """The TiffLayout of a TIFF file, from its header (tifffile; the pixels are not read)."""
     import tifffile
     with tifffile.TiffFile(path) as tf:
         page = tf.pages[0]
-        if page.is_memmappable:  # uncompressed and contiguous: one read, no decode (faster than a memmap's page faults)
-            dtype, offset, shape = page.dtype.newbyteorder(tf.byteorder), page.dataoffsets[0], page.shape
+        end = max((o + c for o, c in zip(page.dataoffsets, page.databytecounts)), default=0)
+        offset = int(page.dataoffsets[0]) if page.is_memmappable else None
+        return TiffLayout(tuple(page.shape), page.dtype.newbyteorder(tf.byteorder).str, offset, int(end))
+
+
+def _read_tiff(path: Path, layout: TiffLayout | None = None) -> np.ndarray:
+    layout = layout or tiff_layout(path)
+    if layout.offset is None:
+        import tifffile
+        return tifffile.imread(path, key=0)
+    # uncompressed and contiguous: map the file, pre-faulted in one call, instead of copying it (the
+    # pixels are a read-only view of the page cache; about 2 ms less a 4.5 MB frame, `make bench`)
+    import mmap
+    import os
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        if hasattr(mmap, "MAP_POPULATE"):  # Linux
+            buf = mmap.mmap(fd, 0, flags=mmap.MAP_SHARED | mmap.MAP_POPULATE, prot=mmap.PROT_READ)
         else:
-            return page.asarray()
-    return np.fromfile(path, dtype=dtype, count=int(np.prod(shape)), offset=offset).reshape(shape)
+            buf = mmap.mmap(fd, 0, access=mmap.ACCESS_READ)
+    finally:
+        os.close(fd)
+    if len(buf) < layout.end:
+        raise ValueError(f"truncated: the image data ends at byte {layout.end}, the file has {len(buf)} bytes")
+    return np.frombuffer(buf, dtype=np.dtype(layout.dtype), count=int(np.prod(layout.shape)),
+                         offset=layout.offset).reshape(layout.shape)
 
 
 def read_frame(path, width: int | None = None, height: int | None = None, encoding: str = "linear",

@@ -17,7 +17,8 @@ def poisson(points, normals, depth: int = 9, trim: float = 1.5, spacing=None) ->
     with their faces (Poisson closes holes with invented surface; trimming by distance keeps only
     what was measured, unlike density-quantile trimming, which also eats measured thin areas).
     `spacing` is a number, or a function of vertex positions giving the local sampling distance
-    (on a turntable the gap between stripes grows with the distance from the axis).
+    (on a turntable the gap between stripes grows with the distance from the axis); it is also
+    given the index of each vertex's nearest measured point (`nearest=`).
     """
     import open3d as o3d
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
@@ -28,8 +29,8 @@ def poisson(points, normals, depth: int = 9, trim: float = 1.5, spacing=None) ->
     if spacing is None:
         from .cloud import mean_spacing
         spacing = mean_spacing(points)
-    dist, _ = cKDTree(points).query(mesh.vertices, k=1)
-    local = spacing(mesh.vertices) if callable(spacing) else spacing
+    dist, nearest = cKDTree(points).query(mesh.vertices, k=1, workers=-1)
+    local = spacing(mesh.vertices, nearest=nearest) if callable(spacing) else spacing
     return remove_vertices(mesh, dist > trim * np.maximum(local, 1e-12))
 
 
@@ -101,6 +102,9 @@ def build_mesh(points, normals, settings: dict, spacing=None, grid=None) -> TriM
     """The mesher a preset names. `spacing` is the cloud's sampling distance (a number or a
     function of position); `grid` is (frame, row, frame_order, row_step, wrap) for the grid mesher."""
     name = settings.get("mesher", "poisson")
+    if name == "poisson":
+        return poisson(points, normals, depth=int(settings.get("poisson_depth", 9)),
+                       trim=float(settings.get("poisson_trim", 1.5)), spacing=spacing)
     scale = float(np.median(spacing(points))) if callable(spacing) else float(spacing or 0.0)
     if name == "alpha":
         return alpha_shape(points, float(settings.get("alpha", 4.0)) * scale)
@@ -112,9 +116,6 @@ def build_mesh(points, normals, settings: dict, spacing=None, grid=None) -> TriM
         k = float(settings.get("grid_max_edge", 4.0))
         edge = (lambda x: k * spacing(x)) if callable(spacing) else k * scale
         return grid_mesh(points, *grid, max_edge=edge)
-    if name == "poisson":
-        return poisson(points, normals, depth=int(settings.get("poisson_depth", 9)),
-                       trim=float(settings.get("poisson_trim", 1.5)), spacing=spacing)
     if name == "delaunay":
         return delaunay(points, alpha=float(settings.get("delaunay_alpha", 0.0)))
     raise ValueError(f"unknown mesher {name!r}; expected one of {MESHERS}")

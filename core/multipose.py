@@ -27,12 +27,15 @@ class MergedGap:
     position moved back into that pose's frame."""
 
     def __init__(self, points, pose_index, gaps, transforms):
-        from scipy.spatial import cKDTree
-        self.tree, self.pose = cKDTree(points), np.asarray(pose_index)
+        self.points, self.pose = points, np.asarray(pose_index)
         self.gaps, self.inv = gaps, [np.linalg.inv(m) for m in transforms]
 
-    def __call__(self, x):
-        owner = self.pose[self.tree.query(x)[1]]
+    def __call__(self, x, nearest=None):
+        """`nearest`: the index of each position's nearest merged point, when the caller has it."""
+        if nearest is None:
+            from scipy.spatial import cKDTree
+            nearest = cKDTree(self.points).query(x, workers=-1)[1]
+        owner = self.pose[nearest]
         out = np.empty(len(x))
         for k, (g, inv) in enumerate(zip(self.gaps, self.inv)):
             sel = owner == k
@@ -70,31 +73,50 @@ def reconstruct_poses(scan_dirs, preset: dict, out_dir, truth_path=None, progres
     t_start = time.perf_counter()
     scans = [load_scan(d) for d in scan_dirs]
     from .validate import OutputSet, check_frames, check_truth_fits
+    layouts = {}
     for scan in scans:  # every pose's frames are checked before any is decoded
-        check_frames(scan)
+        layouts.update(check_frames(scan))
         check_truth_fits(scan)
     out_dir = Path(out_dir) if out_dir else scan_dirs[0].parent
     out_dir.mkdir(parents=True, exist_ok=True)
     skip = int(settings.get("image_skip", 1))
-    clouds, normals, gaps, builders, counts = [], [], [], [], []
-    for d, scan in zip(scan_dirs, scans):
-        b = pl.CloudBuilder(scan, settings, timer)
-        frames = scan.frames[::skip]
-        b.read_and_add_all(frames, Progress(len(frames), f"{d.name} frame", progress_stream, every=max(1, len(frames) // 10)))
-        raw = b.cloud()
-        if len(raw) == 0:
-            raise InputError(f"no laser stripe found in any of {b.frames_done} frames", d)
-        with timer.stage("filter"):
+    builders, raws = [], []
+
+    def clean(k):  # filter and normals of pose k, in a thread while the next pose's frames are read
+        part = StageTimer()
+        scan, raw = scans[k], raws[k]
+        with part.stage("filter"):
             scale, link = pl.sampling_distances(raw, scan, skip)
             c, n_counts = pl.clean_cloud(raw, settings, scale, link)
-        with timer.stage("normals"):
+        with part.stage("normals"):
             nrm = cloudmod.oriented_normals(c.points, c.viewpoints, k=int(settings.get("normal_k", 16)),
                                             radius=float(settings.get("normal_radius", 1.5)) * scale)
+        gap = pl.LocalGap(scan, cloudmod.mean_spacing(c.points), pl.frame_step_rad(scan, skip))
+        return c, nrm, gap, {"detected": builders[k].points_detected, **n_counts}, part
+
+    from concurrent.futures import ThreadPoolExecutor
+    with ThreadPoolExecutor(max_workers=1) as post:
+        cleaned = []
+        for k, (d, scan) in enumerate(zip(scan_dirs, scans)):
+            b = pl.CloudBuilder(scan, settings, timer, layouts)
+            frames = scan.frames[::skip]
+            b.read_and_add_all(frames, Progress(len(frames), f"{d.name} frame", progress_stream, every=max(1, len(frames) // 10)))
+            raw = b.cloud()
+            if len(raw) == 0:
+                raise InputError(f"no laser stripe found in any of {b.frames_done} frames", d)
+            builders.append(b)
+            raws.append(raw)
+            cleaned.append(post.submit(clean, k))
+        with timer.stage("wait"):
+            results = [f.result() for f in cleaned]
+    clouds, normals, gaps, counts = [], [], [], []
+    for c, nrm, gap, n_counts, part in results:  # stage times summed over the poses' threads
+        for name, seconds in part.seconds.items():
+            timer.add(name, seconds)
         clouds.append(c)
         normals.append(nrm)
-        gaps.append(pl.LocalGap(scan, cloudmod.mean_spacing(c.points), pl.frame_step_rad(scan, skip)))
-        builders.append(b)
-        counts.append({"detected": b.points_detected, **n_counts})
+        gaps.append(gap)
+        counts.append(n_counts)
 
     with timer.stage("register"):
         prior = nominal_prior(scans) if opts["mode"] == "nominal" else None

@@ -56,8 +56,10 @@ class Cloud:
 class CloudBuilder:
     """Turns frames into object-frame points, one frame at a time."""
 
-    def __init__(self, scan: Scan, settings: dict, timer: StageTimer | None = None):
+    def __init__(self, scan: Scan, settings: dict, timer: StageTimer | None = None, layouts: dict | None = None):
+        """`layouts`: the frames' TIFF layouts by path, from validate.check_frames (headers read once)."""
         self.scan, self.settings = scan, settings
+        self.layouts = layouts or {}
         self.timer = timer or StageTimer()
         tt = scan.turntable
         self.floor = float(settings.get("floor_margin_pct", 0.5)) / 100.0 * max(2 * tt.radius, tt.height)
@@ -99,9 +101,9 @@ class CloudBuilder:
             image = RawFrame(np.asarray(image), 1.0)
         return self._accept(frame, image, self.detect(frame, image))
 
-    def _accept(self, frame, image: RawFrame, stripes) -> int:
+    def _accept(self, frame, image: RawFrame, stripes, saturated: float | None = None) -> int:
         """Book one detected frame, in frame order: content checks, points pending triangulation."""
-        self.checks.frame(frame, self.scan.frame_path(frame), image, len(stripes), self._color(frame))
+        self.checks.frame(frame, self.scan.frame_path(frame), image, len(stripes), self._color(frame), saturated)
         self.points_detected += len(stripes)
         if len(stripes):
             self._pending.append((frame, stripes))
@@ -138,7 +140,8 @@ class CloudBuilder:
     def load(self, frame) -> RawFrame:
         """The frame's stored pixels from disk (checked against the scan's image size)."""
         cam = self.scan.camera
-        return read_raw(self.scan.frame_path(frame), cam.width, cam.height, self.scan.encoding, self.scan.orient)
+        path = self.scan.frame_path(frame)
+        return read_raw(path, cam.width, cam.height, self.scan.encoding, self.scan.orient, self.layouts.get(path))
 
     def read_and_add(self, frame) -> int:
         with self.timer.stage("decode"):
@@ -153,11 +156,16 @@ class CloudBuilder:
         from collections import deque
         from concurrent.futures import ThreadPoolExecutor
 
+        from .validate import saturated_fraction
+
         def work(f):
             timer = StageTimer()
             with timer.stage("decode"):
                 image = self.load(f)
-            return image, self.detect(f, image, timer), timer
+            stripes = self.detect(f, image, timer)
+            with timer.stage("checks"):
+                saturated = saturated_fraction(image)
+            return image, stripes, saturated, timer
 
         pending = deque()
         todo = iter(frames)
@@ -172,10 +180,10 @@ class CloudBuilder:
                 if nxt is not None:
                     pending.append((nxt, pool.submit(work, nxt)))
                 with self.timer.stage("wait"):
-                    image, stripes, timer = future.result()
+                    image, stripes, saturated, timer = future.result()
                 for name, seconds in timer.seconds.items():
                     self.timer.add(name, seconds)
-                self._accept(frame, image, stripes)
+                self._accept(frame, image, stripes, saturated)
                 if progress is not None:
                     progress.step()
 
@@ -198,7 +206,7 @@ class LocalGap:
     def __init__(self, scan: Scan, along: float, step_rad: float):
         self.turntable, self.along, self.step = scan.turntable, along, step_rad
 
-    def __call__(self, x: np.ndarray) -> np.ndarray:
+    def __call__(self, x: np.ndarray, nearest=None) -> np.ndarray:
         return np.maximum(self.along, 0.5 * axial_radial(x, self.turntable)[1] * self.step)
 
 
@@ -323,15 +331,16 @@ def reconstruct(source, preset: dict, out_dir=None, truth_path=None, progress_st
         return reconstruct_poses(scan_dirs, preset, out_dir, truth_path, progress_stream, timer, until, extra, registration)
     scan_dir = scan_dirs[0]
     scan = load_scan(scan_dir)
+    layouts = None
     if builder is None:  # frames from disk: the whole sequence is checked before any is decoded
-        check_frames(scan)
+        layouts = check_frames(scan)
         check_truth_fits(scan)
     out_dir = Path(out_dir) if out_dir else (scan_dir.parent if scan_dir != Path(source) else scan_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
 
     if builder is None:
-        builder = CloudBuilder(scan, settings, timer)
+        builder = CloudBuilder(scan, settings, timer, layouts)
         frames = scan.frames[:: int(settings.get("image_skip", 1))]
         prog = Progress(len(frames), "reconstruct frame", progress_stream, every=max(1, len(frames) // 10))
         builder.read_and_add_all(frames, prog)

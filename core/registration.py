@@ -20,8 +20,10 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-# scales as fractions of the reference cloud's longest axis L: (voxel, correspondence distance)
-ICP_LEVELS = ((0.04, 0.12), (0.02, 0.06), (0.01, 0.03), (0.004, 0.012))
+# scales as fractions of the reference cloud's longest axis L: (voxel, correspondence distance,
+# most iterations). The finest level starts from the previous level's converged estimate: the right
+# alignment converges there in 3-6 iterations (bench workload); a wrong hypothesis slides for 25+.
+ICP_LEVELS = ((0.04, 0.12, 40), (0.02, 0.06, 40), (0.01, 0.03, 40), (0.004, 0.012, 12))
 FINAL_DISTANCE = 0.012  # fitness and RMSE are measured at this distance (fraction of L)
 MIN_FITNESS = 0.25
 MAX_RMSE = 0.003  # fraction of L (point-to-plane)
@@ -29,6 +31,9 @@ AMBIGUOUS_DEG = 5.0  # hypotheses farther apart than this are distinct
 AMBIGUOUS_FITNESS = 0.9  # a distinct runner-up with at least this fraction of the best fitness...
 AMBIGUOUS_RMSE = 1.25  # ...and at most this multiple of its RMSE (or this much more, as a
 AMBIGUOUS_RMSE_SLACK = 0.0005  # fraction of L: both at the noise level) makes the alignment ambiguous
+# a hypothesis whose fitness one level before the finest is under this fraction of the best one's is
+# not refined at the finest level (it cannot become the best, nor ambiguous: AMBIGUOUS_FITNESS)
+PRUNE_FITNESS = 0.75
 NOMINAL_HEADINGS_DEG = (0.0, -20.0, 20.0, -40.0, 40.0)
 FPFH_VOXEL = 0.03
 RANSAC_SAMPLES = 20_000
@@ -87,6 +92,12 @@ def _exp(w: np.ndarray) -> np.ndarray:
     return Rotation.from_rotvec(w).as_matrix()
 
 
+def _workers(n: int) -> int:
+    """k-d tree query threads: all cores for a large query (each point's answer is computed alone,
+    so the result is the same), one for a small one (starting threads costs more than it saves)."""
+    return -1 if n > 20_000 else 1
+
+
 def icp(src: np.ndarray, tgt: np.ndarray, tgt_n: np.ndarray, init: np.ndarray, max_dist: float,
         iterations: int = 40, tree: cKDTree | None = None) -> np.ndarray:
     """Point-to-plane ICP (Gauss-Newton, linearised rotation) of src onto (tgt, tgt_n) from init."""
@@ -94,14 +105,15 @@ def icp(src: np.ndarray, tgt: np.ndarray, tgt_n: np.ndarray, init: np.ndarray, m
     m = init.copy()
     for _ in range(iterations):
         p = apply(m, src)
-        d, j = tree.query(p, distance_upper_bound=max_dist)
+        d, j = tree.query(p, distance_upper_bound=max_dist, workers=_workers(len(p)))
         ok = np.isfinite(d)
         if ok.sum() < 6:
             break
         p, q, n = p[ok], tgt[j[ok]], tgt_n[j[ok]]
         r = np.einsum("ij,ij->i", p - q, n)
         jac = np.concatenate([np.cross(p, n), n], axis=1)
-        x = np.linalg.lstsq(jac, -r, rcond=None)[0]
+        # Gauss-Newton step from the 6x6 normal equations (as Open3D's point-to-plane estimation)
+        x = np.linalg.lstsq(jac.T @ jac, -(jac.T @ r), rcond=None)[0]
         step = np.eye(4)
         step[:3, :3] = _exp(x[:3])
         step[:3, 3] = x[3:]
@@ -115,7 +127,7 @@ def fit_quality(src: np.ndarray, tree: cKDTree, tgt_n: np.ndarray, m: np.ndarray
     """(fitness: fraction of src points with a target point within max_dist; RMSE of their distances
     to the target's tangent planes: point-to-plane, so it does not grow with the stripe spacing)."""
     p = apply(m, src)
-    d, j = tree.query(p, distance_upper_bound=max_dist)
+    d, j = tree.query(p, distance_upper_bound=max_dist, workers=_workers(len(p)))
     ok = np.isfinite(d)
     if not ok.any():
         return 0.0, float("inf")
@@ -129,16 +141,16 @@ class Refiner:
     def __init__(self, src: PoseCloud, tgt: PoseCloud, L: float):
         self.L = L
         self.levels = []
-        for voxel, dist in ICP_LEVELS:
+        for voxel, dist, iterations in ICP_LEVELS:
             s, _ = voxel_down(src.points, src.normals, voxel * L)
             t, tn = voxel_down(tgt.points, tgt.normals, voxel * L)
-            self.levels.append((s, t, tn, cKDTree(t), dist * L))
-        self.final_src, _, self.final_n, self.final_tree, _ = self.levels[-1]
+            self.levels.append((s, t, tn, cKDTree(t), dist * L, iterations))
+        self.final_src, _, self.final_n, self.final_tree, _, _ = self.levels[-1]
 
     def refine(self, init: np.ndarray, levels: slice = slice(None)) -> tuple[np.ndarray, float, float]:
         m = init
-        for s, t, tn, tree, dist in self.levels[levels]:
-            m = icp(s, t, tn, m, dist, tree=tree)
+        for s, t, tn, tree, dist, iterations in self.levels[levels]:
+            m = icp(s, t, tn, m, dist, iterations, tree=tree)
         fit, rmse = fit_quality(self.final_src, self.final_tree, self.final_n, m, FINAL_DISTANCE * self.L)
         return m, fit, rmse
 
@@ -254,7 +266,12 @@ def register_pair(src: PoseCloud, tgt: PoseCloud, nominal: np.ndarray | None = N
     for m in (refiner.refine(m, slice(0, 2))[0] for m in inits):
         if all(rotation_angle_deg(m[:3, :3].T @ c[:3, :3]) > AMBIGUOUS_DEG for c in coarse):
             coarse.append(m)
-    refined = sorted((refiner.refine(m, slice(2, None)) for m in coarse), key=lambda h: (-h[1], h[2]))
+    # the next level for those, the finest only for those that could still be the best or its
+    # equal (ambiguity): a hypothesis far below the best's fitness keeps its fit at the level before
+    middle = [refiner.refine(m, slice(2, -1)) for m in coarse]
+    top = max(h[1] for h in middle)
+    refined = sorted((refiner.refine(h[0], slice(-1, None)) if h[1] >= PRUNE_FITNESS * top else h for h in middle),
+                     key=lambda h: (-h[1], h[2]))
     distinct = []
     for h in refined:
         if all(rotation_angle_deg(h[0][:3, :3].T @ d[0][:3, :3]) > AMBIGUOUS_DEG for d in distinct):
@@ -292,11 +309,13 @@ def register_poses(clouds: list[PoseCloud], nominals: list | None = None, seed: 
     """Every pose into pose 0's frame: [Alignment per pose] (pose 0 'reference') and the pose-graph
     summary (None for fewer than three usable poses). nominals[k]: 3x3 from pose k's frame to pose
     0's (None or a None entry: no prior, global registration)."""
+    from concurrent.futures import ThreadPoolExecutor
     L = longest_axis(clouds[0].points)
     out = [Alignment(np.eye(4), 1.0, 0.0, "reference", "reference")]
-    for k in range(1, len(clouds)):
-        prior = None if nominals is None else nominals[k]
-        out.append(register_pair(clouds[k], clouds[0], prior, seed + k, L))
+    with ThreadPoolExecutor(max_workers=2) as pool:  # the pairs are independent: two at a time
+        pairs = [pool.submit(register_pair, clouds[k], clouds[0], None if nominals is None else nominals[k], seed + k, L)
+                 for k in range(1, len(clouds))]
+        out += [f.result() for f in pairs]
     ok = [k for k, a in enumerate(out) if a.status in ("ok", "reference")]
     if len(ok) < 3:
         return out, None

@@ -202,6 +202,12 @@ PNG_END = b"\x00\x00\x00\x00IEND\xaeB`\x82"
 def frame_header(path) -> tuple[int, int, int, str]:
     """(width, height, channels, dtype) of a frame from its header, without decoding the pixels;
     raises InputError for a missing, undecodable or truncated file."""
+    return _frame_header(path)[0]
+
+
+def _frame_header(path) -> tuple[tuple[int, int, int, str], "TiffLayout | None"]:
+    """frame_header and, for a TIFF, its core.images.TiffLayout (for the reader)."""
+    layout = None
     path = Path(path)
     if not path.is_file():
         raise InputError("frame file is missing", path)
@@ -209,11 +215,9 @@ def frame_header(path) -> tuple[int, int, int, str]:
     suffix = path.suffix.lower()
     try:
         if suffix in (".tif", ".tiff"):
-            import tifffile
-            with tifffile.TiffFile(path) as tf:
-                page = tf.pages[0]
-                shape, dtype = page.shape, str(page.dtype)
-                end = max((o + c for o, c in zip(page.dataoffsets, page.databytecounts)), default=0)
+            from .images import tiff_layout
+            layout = tiff_layout(path)
+            shape, dtype, end = layout.shape, str(np.dtype(layout.dtype).newbyteorder("=")), layout.end
             if end > size:
                 raise InputError(f"truncated: the image data ends at byte {end}, the file has {size} bytes; "
                                  "delete it and rerun the scan with --resume", path)
@@ -237,7 +241,7 @@ def frame_header(path) -> tuple[int, int, int, str]:
     except Exception as exc:  # every decoder has its own exception types
         raise InputError(f"cannot read the image header ({type(exc).__name__}: {exc}); expected a TIFF, PNG "
                          "or JPEG frame: the file is corrupt", path) from None
-    return int(w), int(h), int(ch), dtype
+    return (int(w), int(h), int(ch), dtype), layout
 
 
 def frame_ok(path, width: int, height: int) -> bool:
@@ -249,9 +253,10 @@ def frame_ok(path, width: int, height: int) -> bool:
     return (w, h) == (width, height)
 
 
-def check_frames(scan) -> None:
+def check_frames(scan) -> dict:
     """Before any frame is decoded: the sequence of frames in scan.json is whole and in order, and
-    every listed frame file (laser on and off) has a sound header of the right size."""
+    every listed frame file (laser on and off) has a sound header of the right size. Returns the
+    TIFF frames' layouts by path (core.images.TiffLayout), for the reader."""
     from .scan_format import SCAN_JSON
     path = Path(scan.root or ".") / SCAN_JSON
     frames = scan.frames
@@ -278,11 +283,12 @@ def check_frames(scan) -> None:
                                  f"expected {prev.angle_deg + step:g} (even steps of {step:g} degrees): the "
                                  "frames are out of order or one is missing", path, f"frames[{i}].angle_deg")
     cam = scan.camera
+    layouts = {}
     for f in [*frames, *scan.laser_off]:
         fp = scan.frame_path(f)
         kind = "laser-off frame" if f.laser_id is None else "frame"
         try:
-            w, h, ch, dtype = frame_header(fp)
+            (w, h, ch, dtype), layouts[fp] = _frame_header(fp)
         except InputError as exc:
             raise InputError(f"{kind} {f.index}: {exc}") from None
         if list(getattr(scan, "orient", ()) or ()).count("transpose") % 2:
@@ -294,6 +300,7 @@ def check_frames(scan) -> None:
             raise InputError(f"{kind} {f.index} has {ch} channels; expected RGB (or grey)", fp)
         if dtype not in ("uint8", "uint16", "float32", "float64"):
             raise InputError(f"{kind} {f.index} has pixel type {dtype}; expected 8- or 16-bit", fp)
+    return {p: lay for p, lay in layouts.items() if lay is not None}
 
 
 @dataclass
@@ -305,11 +312,11 @@ class FrameChecks:
     points_above_floor: int = 0
     points_outside: int = 0
 
-    def frame(self, frame, path, image, stripes: int, color=(1.0, 0.0, 0.0)) -> None:
+    def frame(self, frame, path, image, stripes: int, color=(1.0, 0.0, 0.0), saturated: float | None = None) -> None:
         """Flag a saturated frame, or one without a stripe. `image` is the frame as stored
-        (core.images.RawFrame): saturation is read from every 4th pixel's stored values."""
-        sample = image.pixels[::4, ::4, :3]
-        saturated = float(np.mean(np.all(sample >= image.stored_value(0.999), axis=-1)))
+        (core.images.RawFrame); `saturated` its saturated_fraction when already measured (the
+        reader threads do)."""
+        saturated = saturated_fraction(image) if saturated is None else saturated
         base = {"frame": int(frame.index), "file": str(path)}
         if saturated >= SATURATED_FRACTION:
             self.problems.append({**base, "problem": "saturated",
@@ -345,6 +352,18 @@ class FrameChecks:
                          f"turntable; expected under {100 * OUTSIDE_TURNTABLE_FRACTION:.0f} %")
         return {"frames": self.problems, "points_outside_turntable": self.points_outside,
                 "points_above_floor": self.points_above_floor, "flags": flags}
+
+
+def saturated_fraction(image) -> float:
+    """Share of pixels at full scale in every channel, from every 4th pixel of every 4th row of
+    the stored values (core.images.RawFrame), the red channel tested first."""
+    sample = image.pixels[::4, ::4]
+    full = image.stored_value(0.999)
+    hit = np.flatnonzero(sample[..., 0] >= full)
+    if hit.size == 0:
+        return 0.0
+    rows, cols = np.divmod(hit, sample.shape[1])
+    return float(np.count_nonzero(np.all(sample[rows, cols, 1:3] >= full, axis=-1))) / (sample.shape[0] * sample.shape[1])
 
 
 def _frame_list(frames) -> str:

@@ -67,3 +67,38 @@ def test_output_set_moves_all_or_nothing(tmp_path):
             raise RuntimeError("failed")
     assert (tmp_path / "mesh.ply").read_text() == "new"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["mesh.ply", "report.json"]
+
+
+def test_frame_layouts_from_the_header_check_serve_the_reader(tmp_path):
+    """check_frames' TIFF layouts let read_raw map an uncompressed frame without parsing its header
+    again; the pixels equal tifffile's, and a frame truncated since is an error naming the file."""
+    import tifffile
+
+    from turntable_scanner.core.images import read_raw, tiff_layout
+    img = (np.random.default_rng(0).random((30, 40, 3)) * 65535).astype(np.uint16)
+    path = tmp_path / "f.tif"
+    tifffile.imwrite(path, img)
+    lay = tiff_layout(path)
+    assert lay.offset is not None and lay.shape == (30, 40, 3)
+    frame = read_raw(path, 40, 30, layout=lay)
+    assert np.array_equal(frame.pixels, img) and not frame.pixels.flags.writeable
+    tifffile.imwrite(tmp_path / "z.tif", img, compression="zlib")
+    assert tiff_layout(tmp_path / "z.tif").offset is None
+    assert np.array_equal(read_raw(tmp_path / "z.tif").pixels, img)
+    path.write_bytes(path.read_bytes()[:-100])
+    with pytest.raises(InputError, match="truncated") as exc:
+        read_raw(path, 40, 30, layout=lay)
+    assert str(path) in str(exc.value)
+
+
+def test_saturated_fraction_counts_pixels_full_in_every_channel():
+    from turntable_scanner.core.images import RawFrame
+    from turntable_scanner.core.validate import saturated_fraction
+    px = np.zeros((64, 64, 3), np.uint16)
+    px[:32, :, :] = 65535  # the top half white: saturated
+    px[32:48, :, 0] = 65535  # a red band: not saturated in every channel
+    frame = RawFrame(px, 1 / 65535)
+    assert saturated_fraction(frame) == pytest.approx(0.5)
+    sample = px[::4, ::4]  # the previous definition, on the same sample
+    assert saturated_fraction(frame) == float(np.mean(np.all(sample >= frame.stored_value(0.999), axis=-1)))
+    assert saturated_fraction(RawFrame(np.zeros((8, 8, 3), np.uint8), 1 / 255)) == 0.0
