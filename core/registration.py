@@ -21,9 +21,11 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 # scales as fractions of the reference cloud's longest axis L: (voxel, correspondence distance,
-# most iterations). The finest level starts from the previous level's converged estimate: the right
-# alignment converges there in 3-6 iterations (bench workload); a wrong hypothesis slides for 25+.
-ICP_LEVELS = ((0.04, 0.12, 40), (0.02, 0.06, 40), (0.01, 0.03, 40), (0.004, 0.012, 12))
+# most iterations, the rotation step in radians under which ICP has converged). The coarser levels
+# only bring the finer ones into their basin (converged to 0.006 degrees); the finest starts from the
+# previous level's estimate: the right alignment converges there in 3-6 iterations (bench
+# workload), a wrong hypothesis slides for 25 and more.
+ICP_LEVELS = ((0.04, 0.12, 40, 1e-4), (0.02, 0.06, 40, 1e-4), (0.01, 0.03, 40, 1e-4), (0.004, 0.012, 12, 1e-5))
 FINAL_DISTANCE = 0.012  # fitness and RMSE are measured at this distance (fraction of L)
 MIN_FITNESS = 0.25
 MAX_RMSE = 0.003  # fraction of L (point-to-plane)
@@ -34,6 +36,7 @@ AMBIGUOUS_RMSE_SLACK = 0.0005  # fraction of L: both at the noise level) makes t
 # a hypothesis whose fitness one level before the finest is under this fraction of the best one's is
 # not refined at the finest level (it cannot become the best, nor ambiguous: AMBIGUOUS_FITNESS)
 PRUNE_FITNESS = 0.75
+PAIR_THREADS = 2
 NOMINAL_HEADINGS_DEG = (0.0, -20.0, 20.0, -40.0, 40.0)
 FPFH_VOXEL = 0.03
 RANSAC_SAMPLES = 20_000
@@ -44,6 +47,14 @@ RANSAC_HYPOTHESES = 6
 class PoseCloud:
     points: np.ndarray
     normals: np.ndarray
+    _down: dict = field(default_factory=dict, repr=False, compare=False)
+
+    def down(self, voxel: float) -> tuple[np.ndarray, np.ndarray]:
+        """voxel_down of this cloud, computed once per voxel size (every pair and the pose graph
+        use the same levels of the reference cloud)."""
+        if voxel not in self._down:
+            self._down[voxel] = voxel_down(self.points, self.normals, voxel)
+        return self._down[voxel]
 
 
 @dataclass
@@ -99,8 +110,9 @@ def _workers(n: int) -> int:
 
 
 def icp(src: np.ndarray, tgt: np.ndarray, tgt_n: np.ndarray, init: np.ndarray, max_dist: float,
-        iterations: int = 40, tree: cKDTree | None = None) -> np.ndarray:
-    """Point-to-plane ICP (Gauss-Newton, linearised rotation) of src onto (tgt, tgt_n) from init."""
+        iterations: int = 40, tree: cKDTree | None = None, tol: float = 1e-5) -> np.ndarray:
+    """Point-to-plane ICP (Gauss-Newton, linearised rotation) of src onto (tgt, tgt_n) from init,
+    until a step turns by less than `tol` radians (and moves by less than tol x max_dist / 0.01)."""
     tree = tree or cKDTree(tgt)
     m = init.copy()
     for _ in range(iterations):
@@ -118,7 +130,7 @@ def icp(src: np.ndarray, tgt: np.ndarray, tgt_n: np.ndarray, init: np.ndarray, m
         step[:3, :3] = _exp(x[:3])
         step[:3, 3] = x[3:]
         m = step @ m
-        if np.linalg.norm(x[:3]) < 1e-5 and np.linalg.norm(x[3:]) < 1e-5 * max_dist / 0.01:  # 6e-4 degrees
+        if np.linalg.norm(x[:3]) < tol and np.linalg.norm(x[3:]) < tol * max_dist / 0.01:
             break
     return m
 
@@ -141,16 +153,16 @@ class Refiner:
     def __init__(self, src: PoseCloud, tgt: PoseCloud, L: float):
         self.L = L
         self.levels = []
-        for voxel, dist, iterations in ICP_LEVELS:
-            s, _ = voxel_down(src.points, src.normals, voxel * L)
-            t, tn = voxel_down(tgt.points, tgt.normals, voxel * L)
-            self.levels.append((s, t, tn, cKDTree(t), dist * L, iterations))
-        self.final_src, _, self.final_n, self.final_tree, _, _ = self.levels[-1]
+        for voxel, dist, iterations, tol in ICP_LEVELS:
+            s, _ = src.down(voxel * L)
+            t, tn = tgt.down(voxel * L)
+            self.levels.append((s, t, tn, cKDTree(t), dist * L, iterations, tol))
+        self.final_src, _, self.final_n, self.final_tree, _, _, _ = self.levels[-1]
 
     def refine(self, init: np.ndarray, levels: slice = slice(None)) -> tuple[np.ndarray, float, float]:
         m = init
-        for s, t, tn, tree, dist, iterations in self.levels[levels]:
-            m = icp(s, t, tn, m, dist, iterations, tree=tree)
+        for s, t, tn, tree, dist, iterations, tol in self.levels[levels]:
+            m = icp(s, t, tn, m, dist, iterations, tree=tree, tol=tol)
         fit, rmse = fit_quality(self.final_src, self.final_tree, self.final_n, m, FINAL_DISTANCE * self.L)
         return m, fit, rmse
 
@@ -312,7 +324,9 @@ def register_poses(clouds: list[PoseCloud], nominals: list | None = None, seed: 
     from concurrent.futures import ThreadPoolExecutor
     L = longest_axis(clouds[0].points)
     out = [Alignment(np.eye(4), 1.0, 0.0, "reference", "reference")]
-    with ThreadPoolExecutor(max_workers=2) as pool:  # the pairs are independent: two at a time
+    for voxel, *_ in ICP_LEVELS:  # the reference's levels once, before the pairs share them
+        clouds[0].down(voxel * L)
+    with ThreadPoolExecutor(max_workers=PAIR_THREADS) as pool:  # the pairs are independent: two at a time
         pairs = [pool.submit(register_pair, clouds[k], clouds[0], None if nominals is None else nominals[k], seed + k, L)
                  for k in range(1, len(clouds))]
         out += [f.result() for f in pairs]
@@ -327,7 +341,7 @@ def _pose_graph(clouds, aligns, ok, L) -> dict:
     reg = o3d.pipelines.registration
     dist = FINAL_DISTANCE * L
     voxel = ICP_LEVELS[-1][0] * L
-    down = {k: voxel_down(clouds[k].points, clouds[k].normals, voxel) for k in ok}
+    down = {k: clouds[k].down(voxel) for k in ok}
     graph = reg.PoseGraph()
     node = {k: i for i, k in enumerate(ok)}
     for k in ok:
@@ -338,7 +352,7 @@ def _pose_graph(clouds, aligns, ok, L) -> dict:
                                              information_matrix(down[k][0], down[0][0], aligns[k].transform, dist), uncertain=False))
     for i, j in [(i, j) for i in ok[1:] for j in ok[1:] if i < j]:  # uncertain loop edges i -> j
         init = np.linalg.inv(aligns[j].transform) @ aligns[i].transform
-        refiner = Refiner(PoseCloud(*down[i]), PoseCloud(*down[j]), L)
+        refiner = Refiner(clouds[i], clouds[j], L)
         m, fit, rmse = refiner.refine(init)
         loops.append({"source": i, "target": j, "fitness": fit, "rmse_pct_L": 100 * rmse / L})
         if fit >= MIN_FITNESS:
