@@ -53,6 +53,13 @@ class Cloud:
         return len(self.points)
 
 
+def floor_margin(scan: Scan, settings: dict) -> float:
+    """Height above the turntable under which stripe points count as the plate (`floor_margin_pct`
+    of the turntable's working cylinder size)."""
+    tt = scan.turntable
+    return float(settings.get("floor_margin_pct", 0.5)) / 100.0 * max(2 * tt.radius, tt.height)
+
+
 class CloudBuilder:
     """Turns frames into object-frame points, one frame at a time."""
 
@@ -61,8 +68,7 @@ class CloudBuilder:
         self.scan, self.settings = scan, settings
         self.layouts = layouts or {}
         self.timer = timer or StageTimer()
-        tt = scan.turntable
-        self.floor = float(settings.get("floor_margin_pct", 0.5)) / 100.0 * max(2 * tt.radius, tt.height)
+        self.floor = floor_margin(scan, settings)
         self._parts: list[tuple] = []
         self._pending: list[tuple] = []  # (frame, stripe points) detected, not yet triangulated
         self._pending_points = 0

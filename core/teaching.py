@@ -41,9 +41,8 @@ def frame_stages(scan: Scan, frame: Frame, rgb: np.ndarray, settings: dict,
     hits, t = intersect_plane(scan.camera.center, dirs, laser)
     ok = np.isfinite(t) & (t > 0)
     hits = np.where(ok[:, None], hits, np.nan)
-    from .pipeline import CloudBuilder
+    from .pipeline import floor_margin
     tt = scan.turntable
-    floor = CloudBuilder(scan, settings).floor
     obj = to_object_frame(np.nan_to_num(hits), frame.angle_deg, tt)
-    kept = ok & inside_volume(obj, tt, floor)
+    kept = ok & inside_volume(obj, tt, floor_margin(scan, settings))
     return FrameStages(frame, intensity, stripes, scan.camera.center.copy(), dirs, hits, kept, obj[kept])
