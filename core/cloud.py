@@ -6,16 +6,22 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 
-def density_outliers(points: np.ndarray, k: int = 8, std_ratio: float = 3.0) -> np.ndarray:
+def density_outliers(points: np.ndarray, k: int = 8, std_ratio: float = 3.0,
+                     scale: np.ndarray | None = None) -> np.ndarray:
     """The 2020 report's k-nearest-neighbour local density filter (its equations 1-2).
 
     d_i is the mean distance from point i to its k nearest neighbours; points with
     d_i > mean(d) + std_ratio * std(d) are outliers. Returns the mask of points to keep.
+    With `scale` (a sampling distance per point, e.g. its spacing along its stripe), d_i / scale_i
+    is tested instead: a point is an outlier when its neighbours are far for the sampling there,
+    not because the surface there was sampled sparsely (a stripe seen at a grazing angle).
     """
     if len(points) <= k:
         return np.ones(len(points), bool)
     dist, _ = cKDTree(points).query(points, k=k + 1)
     d = dist[:, 1:].mean(axis=1)
+    if scale is not None:
+        d = d / np.maximum(np.asarray(scale, float), 1e-300)
     return d <= d.mean() + std_ratio * d.std()
 
 
@@ -30,6 +36,11 @@ def statistical_outliers(points: np.ndarray, k: int = 20, std_ratio: float = 2.0
     _, idx = pc.remove_statistical_outlier(nb_neighbors=k, std_ratio=std_ratio)
     keep[np.asarray(idx, dtype=np.int64)] = True
     return keep
+
+
+# along_stripes fills segments longer than this many point spacings (the ordinary gap between
+# consecutive rows' samples is about one spacing, which the trim's tolerance covers)
+FILL_FROM = 2.0
 
 
 def small_clusters(points: np.ndarray, radius: float, min_fraction: float = 0.01,
@@ -98,6 +109,51 @@ def knn_distance(points: np.ndarray, k: int = 16, sample: int = 20000, seed: int
     idx = rng.choice(len(points), size=min(sample, len(points)), replace=False)
     dist, _ = cKDTree(points).query(points[idx], k=k + 1)
     return float(np.median(dist[:, k]))
+
+
+def stripe_neighbours(points: np.ndarray, groups: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per point: its nearest other point of the same group and the distance to it (index -1 and
+    inf where it is alone). With the frame index as the group this is the next sample along that
+    frame's stripe (the point of the next image row). One KD-tree query: the groups are set apart
+    along a fourth coordinate by more than the cloud's extent."""
+    points = np.asarray(points, float)
+    if len(points) < 2:
+        return np.full(len(points), -1), np.full(len(points), np.inf)
+    g = np.unique(np.asarray(groups), return_inverse=True)[1].ravel()
+    apart = 4.0 * float(np.ptp(points, axis=0).max()) + 1.0
+    key = np.column_stack([points, g * apart])
+    dist, idx = cKDTree(key).query(key, k=2)
+    alone = dist[:, 1] >= apart
+    return np.where(alone, -1, idx[:, 1]), np.where(alone, np.inf, dist[:, 1])
+
+
+def along_stripes(points: np.ndarray, groups: np.ndarray, spacing: float, max_length: float,
+                  normals: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Points on the segments joining each point to the next sample of its stripe
+    (stripe_neighbours), `spacing` apart, for segments longer than FILL_FROM x spacing and at most
+    `max_length` (longer ones cross a depth jump), with normals interpolated between the ends'.
+
+    Where the camera sees the surface at a grazing angle, as inside a vase's neck through its
+    opening, consecutive image rows land several point spacings apart on the surface: the stripe
+    was measured between them, but a mesher weighs a region by its number of samples (screened
+    Poisson pulls its surface towards the dense parts) and a trim by the distance to the nearest
+    sample cuts it into holes. Returns (points, normals), normals empty without `normals`."""
+    points = np.asarray(points, float)
+    j, d = stripe_neighbours(points, groups)
+    i = np.arange(len(j))
+    first = (j < 0) | (j[np.maximum(j, 0)] != i) | (i < j)  # a mutual pair once
+    sel = np.flatnonzero((d > FILL_FROM * spacing) & (d <= max_length) & first)
+    if not sel.size or spacing <= 0:
+        return np.zeros((0, 3)), np.zeros((0, 3))
+    m = np.ceil(d[sel] / spacing).astype(int)  # pieces per segment
+    seg = np.repeat(sel, m - 1)
+    t = (np.arange(len(seg)) - np.repeat(np.cumsum(m - 1) - (m - 1), m - 1) + 1) / np.repeat(m, m - 1)
+    out = points[seg] + t[:, None] * (points[j[seg]] - points[seg])
+    if normals is None:
+        return out, np.zeros((0, 3))
+    n = np.asarray(normals, float)
+    nn = (1 - t)[:, None] * n[seg] + t[:, None] * n[j[seg]]
+    return out, nn / np.maximum(np.linalg.norm(nn, axis=1, keepdims=True), 1e-300)
 
 
 def mean_spacing(points: np.ndarray, sample: int = 20000, seed: int = 0) -> float:

@@ -97,10 +97,14 @@ def remove_vertices(mesh: TriMesh, drop: np.ndarray) -> TriMesh:
     return TriMesh(mesh.vertices[used], remap[faces])
 
 
-def build_mesh(points, normals, settings: dict, spacing=None, grid=None) -> TriMesh:
+def build_mesh(points, normals, settings: dict, spacing=None, grid=None, support=None) -> TriMesh:
     """The mesher a preset names. `spacing` is the cloud's sampling distance (a number or a
-    function of position); `grid` is (frame, row, frame_order, row_step, wrap) for the grid mesher."""
+    function of position); `grid` is (frame, row, frame_order, row_step, wrap) for the grid mesher;
+    `support` (points, normals) along the stripes between sparse samples (cloud.along_stripes) joins
+    Poisson's input, so its trim counts them as measured too."""
     name = settings.get("mesher", "poisson")
+    if name == "poisson" and support is not None and len(support[0]):
+        points, normals = np.concatenate([points, support[0]]), np.concatenate([normals, support[1]])
     scale = float(np.median(spacing(points))) if callable(spacing) else float(spacing or 0.0)
     if name == "alpha":
         return alpha_shape(points, float(settings.get("alpha", 4.0)) * scale)

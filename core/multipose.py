@@ -76,7 +76,7 @@ def reconstruct_poses(scan_dirs, preset: dict, out_dir, truth_path=None, progres
     out_dir = Path(out_dir) if out_dir else scan_dirs[0].parent
     out_dir.mkdir(parents=True, exist_ok=True)
     skip = int(settings.get("image_skip", 1))
-    clouds, normals, gaps, builders, counts = [], [], [], [], []
+    clouds, normals, gaps, builders, counts, supports = [], [], [], [], [], []
     for d, scan in zip(scan_dirs, scans):
         b = pl.CloudBuilder(scan, settings, timer)
         frames = scan.frames[::skip]
@@ -93,6 +93,7 @@ def reconstruct_poses(scan_dirs, preset: dict, out_dir, truth_path=None, progres
         clouds.append(c)
         normals.append(nrm)
         gaps.append(pl.LocalGap(scan, cloudmod.mean_spacing(c.points), pl.frame_step_rad(scan, skip)))
+        supports.append(pl.stripe_support(c, nrm, gaps[-1].along, link, settings))
         builders.append(b)
         counts.append({"detected": b.points_detected, **n_counts})
 
@@ -125,17 +126,22 @@ def reconstruct_poses(scan_dirs, preset: dict, out_dir, truth_path=None, progres
     pts = np.concatenate([reg.apply(aligns[k].transform, clouds[k].points) for k in keep])
     nrm = np.concatenate([normals[k] @ aligns[k].transform[:3, :3].T for k in keep])
     pose_id = np.concatenate([np.full(len(clouds[k]), k, np.int16) for k in keep])
+    support = None
+    if all(supports[k] is not None for k in keep):
+        support = (np.concatenate([reg.apply(aligns[k].transform, supports[k][0]) for k in keep]),
+                   np.concatenate([supports[k][1] @ aligns[k].transform[:3, :3].T for k in keep]))
     attrs = {"confidence": np.concatenate([clouds[k].confidence for k in keep]),
              "laser_id": np.concatenate([clouds[k].laser_id for k in keep]),
              "frame": np.concatenate([clouds[k].frame for k in keep]), "pose": pose_id}
     with OutputSet(out_dir) as staged:  # all result files move in together, or none
         return _mesh_and_report(staged.dir, out_dir, pts, nrm, attrs, pose_id, keep, aligns, gaps, scans, scan_dirs,
                                 builders, counts, preset, settings, timer, t_start, until, truth_path,
-                                registration_report, extra)
+                                registration_report, extra, support)
 
 
 def _mesh_and_report(stage_dir, out_dir, pts, nrm, attrs, pose_id, keep, aligns, gaps, scans, scan_dirs, builders,
-                     counts, preset, settings, timer, t_start, until, truth_path, registration_report, extra):
+                     counts, preset, settings, timer, t_start, until, truth_path, registration_report, extra,
+                     support=None):
     from . import pipeline as pl
     with timer.stage("write"):
         outputs = {"cloud": write_cloud(pts, stage_dir / "cloud.ply", nrm, **attrs).name,
@@ -145,7 +151,7 @@ def _mesh_and_report(stage_dir, out_dir, pts, nrm, attrs, pose_id, keep, aligns,
         with timer.stage("mesh"):
             slot = np.searchsorted(keep, pose_id)  # position of each point's pose in `keep`
             gap = MergedGap(pts, slot, [gaps[k] for k in keep], [aligns[k].transform for k in keep])
-            mesh = build_mesh(pts, nrm, settings, gap)
+            mesh = build_mesh(pts, nrm, settings, gap, support=support)
             # the object rests on the plate in the first pose: what a mesher puts below it is invented
             from .meshing import remove_vertices
             from .triangulate import axial_radial

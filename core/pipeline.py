@@ -202,6 +202,15 @@ class LocalGap:
         return np.maximum(self.along, 0.5 * axial_radial(x, self.turntable)[1] * self.step)
 
 
+def stripe_support(c: Cloud, normals: np.ndarray, spacing: float, link: float, settings: dict):
+    """(points, normals) along each frame's stripe between samples more than 2 spacings apart
+    (cloud.along_stripes; segments up to `link`, the distance that joins neighbouring stripes), for
+    the Poisson mesher (`reconstruct.fill_stripes`); None when off."""
+    if not settings.get("fill_stripes", False) or settings.get("mesher", "poisson") != "poisson":
+        return None
+    return cloudmod.along_stripes(c.points, c.frame, spacing, link, normals)
+
+
 def frame_step_rad(scan: Scan, image_skip: int = 1) -> float:
     if len(scan.frames) < 2:
         return 0.0
@@ -271,13 +280,19 @@ def laser_consistency(c: Cloud, normals: np.ndarray, units: str = "m") -> dict |
 
 
 def clean_cloud(c: Cloud, settings: dict, scale: float, link: float | None = None) -> tuple[Cloud, dict]:
-    """The report's k-NN density outlier removal, optional statistical removal, then removal of
+    """The report's k-NN density outlier removal (with `outlier_relative`, relative to each point's
+    spacing along its stripe), optional statistical removal, then removal of
     small isolated clusters (components linked within `link`, default 2 x the sampling scale), but
     for those seen in at least `cluster_min_frames` frames (cloud.small_clusters)."""
     counts = {"in_volume": len(c)}
     k = int(settings.get("outlier_k", 8))
     if k > 0 and len(c) > k:
-        c = c.subset(cloudmod.density_outliers(c.points, k=k, std_ratio=float(settings.get("outlier_std", 3.0))))
+        along = None
+        if settings.get("outlier_relative", False):  # relative to each point's spacing along its stripe
+            along = np.maximum(cloudmod.stripe_neighbours(c.points, c.frame)[1], cloudmod.mean_spacing(c.points))
+            along[~np.isfinite(along)] = cloudmod.mean_spacing(c.points)
+        c = c.subset(cloudmod.density_outliers(c.points, k=k, std_ratio=float(settings.get("outlier_std", 3.0)),
+                                               scale=along))
     counts["after_density_filter"] = len(c)
     ks = int(settings.get("statistical_k", 0))
     if ks > 0 and len(c) > ks:
@@ -365,7 +380,8 @@ def reconstruct(source, preset: dict, out_dir=None, truth_path=None, progress_st
         gap = LocalGap(scan, cloudmod.mean_spacing(cloud.points), frame_step_rad(scan, skip))
         order = [f.index for f in scan.frames[::skip]]
         mesh = build_mesh(cloud.points, normals, settings, gap,
-                          grid=(cloud.frame, cloud.row, order, int(settings.get("pixel_skip", 1)), full_turn(scan)))
+                          grid=(cloud.frame, cloud.row, order, int(settings.get("pixel_skip", 1)), full_turn(scan)),
+                          support=stripe_support(cloud, normals, gap.along, link, settings))
     if len(mesh.faces) == 0:
         raise InputError(f"the mesher '{settings.get('mesher')}' produced no triangles from {len(cloud)} points", scan_dir)
     with OutputSet(out_dir) as staged:  # all result files move in together, or none

@@ -53,6 +53,8 @@ SCHEMA = {
         "floor_margin_pct": (float, 0.0, 20.0),
         "outlier_k": (int, 0, 200),
         "outlier_std": (float, 0.1, 100.0),
+        "outlier_relative": (bool,),  # density filter relative to each point's spacing along its stripe
+        "fill_stripes": (bool,),  # poisson: points along the stripe between samples far apart join its input
         "cluster_min_fraction": (float, 0.0, 0.5),
         "cluster_min_frames": (int, 0, 100000),  # a smaller cluster seen in this many frames is kept (0: off)
         "normal_k": (int, 3, 200),
