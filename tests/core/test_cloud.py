@@ -37,3 +37,61 @@ def test_clusters_link_within_the_radius_and_not_beyond_it():
     assert not big.any()  # two components of 50 % each
     assert small_clusters(points, radius=1.0, min_fraction=0.45).all()
     assert small_clusters(points, radius=2.5, min_fraction=0.6).all()  # one component at radius 2.5
+
+
+def _stripes(n_frames=40, along=0.1, gap=0.5, length=6.0, sparse_from=None, sparse_along=None, sparse_length=1.2):
+    """Points on the plane z = 0 swept by a stripe: frame f is the line x = f * gap, sampled every
+    `along` in y, and every `sparse_along` on from y = sparse_from for sparse_length (a stretch seen
+    at a grazing angle)."""
+    pts, frames = [], []
+    for f in range(n_frames):
+        y = np.arange(0.0, length, along)
+        if sparse_from is not None:
+            y = np.concatenate([y[y < sparse_from], np.arange(sparse_from, sparse_from + sparse_length, sparse_along)])
+        pts.append(np.c_[np.full(len(y), f * gap), y, np.zeros(len(y))])
+        frames.append(np.full(len(y), f))
+    return np.concatenate(pts), np.concatenate(frames)
+
+
+def test_stripe_neighbours_are_the_next_sample_of_the_same_frame():
+    from turntable_scanner.core.cloud import stripe_neighbours
+    pts, frames = _stripes(n_frames=3, along=0.1, gap=0.05)  # frames closer together than the samples along them
+    pts = np.concatenate([pts, [[9.0, 9.0, 9.0]]])
+    frames = np.concatenate([frames, [99]])  # a frame with a single point
+    j, d = stripe_neighbours(pts, frames)
+    assert (frames[j[:-1]] == frames[:-1]).all()  # never a point of another frame, though one is nearer
+    np.testing.assert_allclose(d[:-1], 0.1, atol=1e-9)
+    assert j[-1] == -1 and np.isinf(d[-1])
+
+
+def test_along_stripes_fills_sparse_stretches_only_and_not_across_depth_jumps():
+    from turntable_scanner.core.cloud import along_stripes
+    pts = np.array([[0, 0, 0], [0, 0.1, 0], [0, 0.2, 0], [0, 0.7, 0], [0, 5.0, 0]], float)  # 0.1, 0.1, 0.5, 4.3 apart
+    normals = np.array([[0, 0, 1], [0, 0, 1], [0, 0, 1], [1, 0, 0], [0, 0, 1]], float)
+    fill, fn = along_stripes(pts, np.zeros(5), spacing=0.1, max_length=1.0, normals=normals)
+    np.testing.assert_allclose(np.sort(fill[:, 1]), [0.3, 0.4, 0.5, 0.6], atol=1e-9)  # 0.2 .. 0.7 only, once
+    assert (fill[:, 0] == 0).all() and (fill[:, 2] == 0).all()
+    np.testing.assert_allclose(np.linalg.norm(fn, axis=1), 1.0)
+    assert (np.diff(fn[np.argsort(fill[:, 1]), 0]) > 0).all()  # normals turn from the one end's to the other's
+    none, _ = along_stripes(*_stripes(n_frames=5), spacing=0.1, max_length=1.0)
+    assert len(none) == 0  # samples one spacing apart need no filling
+
+
+def test_relative_density_filter_keeps_a_sparsely_sampled_stretch_and_drops_specks():
+    from turntable_scanner.core.cloud import density_outliers, mean_spacing, stripe_neighbours
+    pts, frames = _stripes(n_frames=60, along=0.1, gap=0.5, length=6.0, sparse_from=6.0, sparse_along=0.6)
+    sparse = pts[:, 1] >= 6.0
+    rng = np.random.default_rng(3)
+    base = rng.uniform([0, 0, 1.0], [30, 6, 2.0], (10, 1, 3))  # stray specks off the surface: pairs of
+    specks = (base + np.array([[0, 0, 0], [0, 0.1, 0]])).reshape(-1, 3)  # adjacent rows of one frame
+    pts = np.concatenate([pts, specks])
+    frames = np.concatenate([frames, 1000 + np.repeat(np.arange(10), 2)])
+    sparse = np.concatenate([sparse, np.zeros(len(specks), bool)])
+    speck = np.r_[np.zeros(len(pts) - len(specks), bool), np.ones(len(specks), bool)]
+    absolute = density_outliers(pts, k=8, std_ratio=3.0)
+    assert absolute[sparse].mean() < 0.5 and not absolute[speck].any()  # it eats the sparse real surface too
+    along = np.maximum(stripe_neighbours(pts, frames)[1], mean_spacing(pts))
+    along[~np.isfinite(along)] = mean_spacing(pts)
+    relative = density_outliers(pts, k=8, std_ratio=3.0, scale=along)
+    assert relative[sparse].all() and relative[~sparse & ~speck].all()
+    assert not relative[speck].any()
