@@ -98,10 +98,15 @@ def remove_vertices(mesh: TriMesh, drop: np.ndarray) -> TriMesh:
     return TriMesh(mesh.vertices[used], remap[faces])
 
 
-def build_mesh(points, normals, settings: dict, spacing=None, grid=None) -> TriMesh:
+def build_mesh(points, normals, settings: dict, spacing=None, grid=None, support=None) -> TriMesh:
     """The mesher a preset names. `spacing` is the cloud's sampling distance (a number or a
-    function of position); `grid` is (frame, row, frame_order, row_step, wrap) for the grid mesher."""
+    function of position); `grid` is (frame, row, frame_order, row_step, wrap) for the grid mesher;
+    `support` (points, normals) along the stripes between sparse samples (cloud.along_stripes) joins
+    Poisson's input (after `points`: the `nearest=` indices a callable spacing gets count them so),
+    so its trim counts them as measured too."""
     name = settings.get("mesher", "poisson")
+    if name == "poisson" and support is not None and len(support[0]):
+        points, normals = np.concatenate([points, support[0]]), np.concatenate([normals, support[1]])
     if name == "poisson":
         return poisson(points, normals, depth=int(settings.get("poisson_depth", 9)),
                        trim=float(settings.get("poisson_trim", 1.5)), spacing=spacing)

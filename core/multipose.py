@@ -92,7 +92,9 @@ def reconstruct_poses(scan_dirs, preset: dict, out_dir, truth_path=None, progres
             nrm = cloudmod.oriented_normals(c.points, c.viewpoints, k=int(settings.get("normal_k", 16)),
                                             radius=float(settings.get("normal_radius", 1.5)) * scale)
         gap = pl.LocalGap(scan, cloudmod.mean_spacing(c.points), pl.frame_step_rad(scan, skip))
-        return c, nrm, gap, {"detected": builders[k].points_detected, **n_counts}, part
+        with part.stage("filter"):
+            support = pl.stripe_support(c, nrm, gap.along, link, settings)
+        return c, nrm, gap, support, {"detected": builders[k].points_detected, **n_counts}, part
 
     from concurrent.futures import ThreadPoolExecutor
     with ThreadPoolExecutor(max_workers=1) as post:
@@ -109,13 +111,14 @@ def reconstruct_poses(scan_dirs, preset: dict, out_dir, truth_path=None, progres
             cleaned.append(post.submit(clean, k))
         with timer.stage("wait"):
             results = [f.result() for f in cleaned]
-    clouds, normals, gaps, counts = [], [], [], []
-    for c, nrm, gap, n_counts, part in results:  # stage times summed over the poses' threads
+    clouds, normals, gaps, counts, supports = [], [], [], [], []
+    for c, nrm, gap, support, n_counts, part in results:  # stage times summed over the poses' threads
         for name, seconds in part.seconds.items():
             timer.add(name, seconds)
         clouds.append(c)
         normals.append(nrm)
         gaps.append(gap)
+        supports.append(support)
         counts.append(n_counts)
 
     with timer.stage("register"):
@@ -147,17 +150,23 @@ def reconstruct_poses(scan_dirs, preset: dict, out_dir, truth_path=None, progres
     pts = np.concatenate([reg.apply(aligns[k].transform, clouds[k].points) for k in keep])
     nrm = np.concatenate([normals[k] @ aligns[k].transform[:3, :3].T for k in keep])
     pose_id = np.concatenate([np.full(len(clouds[k]), k, np.int16) for k in keep])
+    support = None
+    if all(supports[k] is not None for k in keep):
+        support = (np.concatenate([reg.apply(aligns[k].transform, supports[k][0]) for k in keep]),
+                   np.concatenate([supports[k][1] @ aligns[k].transform[:3, :3].T for k in keep]),
+                   np.concatenate([np.full(len(supports[k][0]), k, np.int16) for k in keep]))
     attrs = {"confidence": np.concatenate([clouds[k].confidence for k in keep]),
              "laser_id": np.concatenate([clouds[k].laser_id for k in keep]),
              "frame": np.concatenate([clouds[k].frame for k in keep]), "pose": pose_id}
     with OutputSet(out_dir) as staged:  # all result files move in together, or none
         return _mesh_and_report(staged.dir, out_dir, pts, nrm, attrs, pose_id, keep, aligns, gaps, scans, scan_dirs,
                                 builders, counts, preset, settings, timer, t_start, until, truth_path,
-                                registration_report, extra)
+                                registration_report, extra, support)
 
 
 def _mesh_and_report(stage_dir, out_dir, pts, nrm, attrs, pose_id, keep, aligns, gaps, scans, scan_dirs, builders,
-                     counts, preset, settings, timer, t_start, until, truth_path, registration_report, extra):
+                     counts, preset, settings, timer, t_start, until, truth_path, registration_report, extra,
+                     support=None):
     from . import pipeline as pl
     with timer.stage("write"):
         outputs = {"cloud": write_cloud(pts, stage_dir / "cloud.ply", nrm, **attrs).name,
@@ -165,9 +174,12 @@ def _mesh_and_report(stage_dir, out_dir, pts, nrm, attrs, pose_id, keep, aligns,
     mesh = None
     if until != "cloud":
         with timer.stage("mesh"):
-            slot = np.searchsorted(keep, pose_id)  # position of each point's pose in `keep`
-            gap = MergedGap(pts, slot, [gaps[k] for k in keep], [aligns[k].transform for k in keep])
-            mesh = build_mesh(pts, nrm, settings, gap)
+            # Poisson's input: the merged points, then the support points along sparse stripes
+            measured, owner = (pts, pose_id) if support is None else (np.concatenate([pts, support[0]]),
+                                                                       np.concatenate([pose_id, support[2]]))
+            slot = np.searchsorted(keep, owner)  # position of each point's pose in `keep`
+            gap = MergedGap(measured, slot, [gaps[k] for k in keep], [aligns[k].transform for k in keep])
+            mesh = build_mesh(pts, nrm, settings, gap, support=None if support is None else support[:2])
             # the object rests on the plate in the first pose: what a mesher puts below it is invented
             from .meshing import remove_vertices
             from .triangulate import axial_radial
