@@ -141,7 +141,7 @@ def stripe_neighbours(points: np.ndarray, groups: np.ndarray) -> tuple[np.ndarra
 
 
 def along_stripes(points: np.ndarray, groups: np.ndarray, spacing: float, max_length: float,
-                  normals: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                  normals: np.ndarray | None = None, trusted: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Points on the segments joining each point to the next sample of its stripe
     (stripe_neighbours), `spacing` apart, for segments longer than FILL_FROM x spacing and at most
     `max_length` (longer ones cross a depth jump), with normals interpolated between the ends'.
@@ -150,12 +150,18 @@ def along_stripes(points: np.ndarray, groups: np.ndarray, spacing: float, max_le
     opening, consecutive image rows land several point spacings apart on the surface: the stripe
     was measured between them, but a mesher weighs a region by its number of samples (screened
     Poisson pulls its surface towards the dense parts) and a trim by the distance to the nearest
-    sample cuts it into holes. Returns (points, normals), normals empty without `normals`."""
+    sample cuts it into holes. With `trusted` (a mask), only segments between two trusted points are
+    filled (not from a stripe run cut by an edge, whose centre may be biased: filling would give the
+    biased end more weight). Returns (points, normals), normals empty without `normals`."""
     points = np.asarray(points, float)
     j, d = stripe_neighbours(points, groups)
     i = np.arange(len(j))
     first = (j < 0) | (j[np.maximum(j, 0)] != i) | (i < j)  # a mutual pair once
-    sel = np.flatnonzero((d > FILL_FROM * spacing) & (d <= max_length) & first)
+    ok = (d > FILL_FROM * spacing) & (d <= max_length) & first
+    if trusted is not None:
+        trusted = np.asarray(trusted, bool)
+        ok &= trusted & trusted[np.maximum(j, 0)]
+    sel = np.flatnonzero(ok)
     if not sel.size or spacing <= 0:
         return np.zeros((0, 3)), np.zeros((0, 3))
     m = np.ceil(d[sel] / spacing).astype(int)  # pieces per segment
@@ -177,3 +183,17 @@ def mean_spacing(points: np.ndarray, sample: int = 20000, seed: int = 0) -> floa
     idx = rng.choice(len(points), size=min(sample, len(points)), replace=False)
     dist, _ = cKDTree(points).query(points[idx], k=2)
     return float(np.median(dist[:, 1]))
+
+
+
+def uncovered_or_clean(points: np.ndarray, cut: np.ndarray, radius: float) -> np.ndarray:
+    """Mask of the points to keep: every point not from a cut stripe run, and those from cut runs
+    (their centre may be biased by up to the stripe's width) with no clean point within `radius`,
+    where they are the only measurement of the surface."""
+    cut = np.asarray(cut, bool)
+    keep = np.ones(len(points), bool)
+    if not cut.any() or cut.all():
+        return keep
+    d, _ = cKDTree(points[~cut]).query(points[cut], distance_upper_bound=radius, workers=-1)
+    keep[np.flatnonzero(cut)[np.isfinite(d)]] = False
+    return keep

@@ -37,14 +37,20 @@ CUT_FRACTION = 0.05
 
 @dataclass(frozen=True)
 class StripePoints:
-    """Detected stripe centres of one frame: image row index, continuous u (px), confidence 0..1."""
+    """Detected stripe centres of one frame: image row index, continuous u (px), confidence 0..1,
+    and whether the run was cut by an edge (`cut`: one-sided, its centre possibly biased; the
+    `two_sided` option drops those instead)."""
 
     rows: np.ndarray
     u: np.ndarray
     confidence: np.ndarray
+    cut: np.ndarray | None = None
 
     def __len__(self):
         return int(self.rows.size)
+
+    def cut_flags(self) -> np.ndarray:
+        return np.zeros(len(self), bool) if self.cut is None else self.cut
 
     @staticmethod
     def empty():
@@ -145,7 +151,8 @@ def detect_subpixel(intensity: np.ndarray, threshold: float = 0.08, min_width: i
 
 def subpixel_runs(idx: np.ndarray, val: np.ndarray, shape: tuple[int, int], threshold: float,
                   min_width: int = 1, max_width: int = 30, row_step: int = 1, max_jump: float = 3.0,
-                  min_support: int = 1, two_sided: bool = False, intensity_at=None) -> StripePoints:
+                  min_support: int = 1, two_sided: bool = False, intensity_at=None,
+                  cut_at_edge: bool = False) -> StripePoints:
     """detect_subpixel on the above-threshold pixels only: sorted flat indices into an image of
     `shape` (rows row_step apart) and their intensities. `intensity_at(flat indices)` gives the
     intensity of other pixels, for the two-sided test (the pixel past a one-sided run's peak end);
@@ -166,7 +173,8 @@ def subpixel_runs(idx: np.ndarray, val: np.ndarray, shape: tuple[int, int], thre
     width = np.diff(np.append(starts, idx.size))
     centre = s1 / s0 + 0.5  # pixel index -> continuous u of the pixel centre
     keep = (width >= min_width) & (width <= max_width)
-    if two_sided:  # one-sided (the peak at one end of the run only) and cut there by an edge
+    cut = np.zeros(keep.size, bool)
+    if keep.any():  # one-sided (the peak at one end of the run only) and cut there by an edge
         ends = starts + width - 1
         at_start, at_end = val[starts] >= AT_PEAK * peak, val[ends] >= AT_PEAK * peak
         one = np.flatnonzero(keep & (at_start != at_end))
@@ -177,13 +185,18 @@ def subpixel_runs(idx: np.ndarray, val: np.ndarray, shape: tuple[int, int], thre
             outside = np.zeros(one.size)
             if intensity_at is not None and inside.any():
                 outside[inside] = intensity_at(past[inside])
-            keep[one[outside < CUT_FRACTION * peak[one]]] = False
-    rows, u, peak, width = row[starts][keep], centre[keep], peak[keep], width[keep]
+            cut[one[outside < CUT_FRACTION * peak[one]]] = True
+            if cut_at_edge:  # the stripe's centre lies at or past the edge that cut it: put it on the edge
+                c1 = one[outside < CUT_FRACTION * peak[one]]
+                centre[c1] = np.where(at_end[c1], col[ends[c1]] + 1.0, col[starts[c1]])
+    if two_sided:
+        keep &= ~cut
+    rows, u, peak, width, cut = row[starts][keep], centre[keep], peak[keep], width[keep], cut[keep]
     if rows.size and min_support > 0 and h > 1:
         rows_keep = _continuity(rows, u, h, w, max_jump + 0.5 * (width - 1), min_support)
-        rows, u, peak = rows[rows_keep], u[rows_keep], peak[rows_keep]
+        rows, u, peak, cut = rows[rows_keep], u[rows_keep], peak[rows_keep], cut[rows_keep]
     confidence = np.clip((peak - threshold) / max(threshold, 1e-6), 0.0, 1.0)
-    return StripePoints((rows * row_step).astype(np.int32), u, confidence)
+    return StripePoints((rows * row_step).astype(np.int32), u, confidence, cut)
 
 
 def _continuity(rows, u, h, w, max_jump, min_support):
@@ -231,6 +244,7 @@ def detect_frame(frame: RawFrame, settings: dict, background: RawFrame | None = 
         return subpixel_runs(idx, val, shape, threshold, min_width=int(settings.get("min_width", 1)),
                              max_width=int(settings.get("max_width", 30)), row_step=step,
                              two_sided=bool(settings.get("two_sided", False)),
+                             cut_at_edge=bool(settings.get("cut_at_edge", False)),
                              intensity_at=lambda i: pixel_intensity(frame, i, background, step, color))
     back = None if background is None else background.linear()
     return detect(stripe_intensity(frame.linear(), back, color), settings)

@@ -93,7 +93,7 @@ def reconstruct_poses(scan_dirs, preset: dict, out_dir, truth_path=None, progres
                                             radius=float(settings.get("normal_radius", 1.5)) * scale)
         gap = pl.LocalGap(scan, cloudmod.mean_spacing(c.points), pl.frame_step_rad(scan, skip))
         with part.stage("filter"):
-            support = pl.stripe_support(c, nrm, gap.along, link, settings)
+            support = pl.stripe_support(c.points, c.frame, c.cut, nrm, gap.along, link, settings)
         return c, nrm, gap, support, {"detected": builders[k].points_detected, **n_counts}, part
 
     from concurrent.futures import ThreadPoolExecutor
@@ -150,14 +150,21 @@ def reconstruct_poses(scan_dirs, preset: dict, out_dir, truth_path=None, progres
     pts = np.concatenate([reg.apply(aligns[k].transform, clouds[k].points) for k in keep])
     nrm = np.concatenate([normals[k] @ aligns[k].transform[:3, :3].T for k in keep])
     pose_id = np.concatenate([np.full(len(clouds[k]), k, np.int16) for k in keep])
-    support = None
+    cut = np.concatenate([clouds[k].cut for k in keep])
+    attrs = {"confidence": np.concatenate([clouds[k].confidence for k in keep]),
+             "laser_id": np.concatenate([clouds[k].laser_id for k in keep]),
+             "frame": np.concatenate([clouds[k].frame for k in keep]), "pose": pose_id}
+    cover = float(settings.get("cut_cover_pct_L", 0.0)) / 100.0 * L
+    if cover > 0:  # points of cut stripe runs where clean points of any pose measure the surface
+        with timer.stage("filter"):
+            ok = cloudmod.uncovered_or_clean(pts, cut, cover)
+            pts, nrm, pose_id = pts[ok], nrm[ok], pose_id[ok]
+            attrs = {**{n: v[ok] for n, v in attrs.items()}, "pose": pose_id}
+    support = None  # points along each pose's sparse stripes (cloud.along_stripes), in pose 0's frame
     if all(supports[k] is not None for k in keep):
         support = (np.concatenate([reg.apply(aligns[k].transform, supports[k][0]) for k in keep]),
                    np.concatenate([supports[k][1] @ aligns[k].transform[:3, :3].T for k in keep]),
                    np.concatenate([np.full(len(supports[k][0]), k, np.int16) for k in keep]))
-    attrs = {"confidence": np.concatenate([clouds[k].confidence for k in keep]),
-             "laser_id": np.concatenate([clouds[k].laser_id for k in keep]),
-             "frame": np.concatenate([clouds[k].frame for k in keep]), "pose": pose_id}
     with OutputSet(out_dir) as staged:  # all result files move in together, or none
         return _mesh_and_report(staged.dir, out_dir, pts, nrm, attrs, pose_id, keep, aligns, gaps, scans, scan_dirs,
                                 builders, counts, preset, settings, timer, t_start, until, truth_path,
@@ -213,3 +220,4 @@ def _merged_checks(builders, scans, scan_dirs) -> dict:
             if k not in ("frames", "flags"):
                 merged.setdefault("per_pose", {}).setdefault(d.name, {})[k] = v
     return merged
+

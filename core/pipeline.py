@@ -44,10 +44,11 @@ class Cloud:
     laser_id: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int16))
     frame: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int32))
     row: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int32))  # image row of the stripe point
+    cut: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))  # from a stripe run cut by an edge
 
     def subset(self, keep: np.ndarray) -> "Cloud":
         return Cloud(self.points[keep], self.viewpoints[keep], self.confidence[keep],
-                     self.laser_id[keep], self.frame[keep], self.row[keep])
+                     self.laser_id[keep], self.frame[keep], self.row[keep], self.cut[keep])
 
     def __len__(self):
         return len(self.points)
@@ -131,6 +132,7 @@ class CloudBuilder:
                 rows = np.concatenate([s.rows for _, s in part])
                 u = np.concatenate([s.u for _, s in part])
                 conf = np.concatenate([s.confidence for _, s in part])
+                cut = np.concatenate([s.cut_flags() for _, s in part])
                 index = np.concatenate([np.full(len(s), f.index, np.int32) for f, s in part])
                 angle = np.concatenate([np.full(len(s), f.angle_deg) for f, s in part])
                 pts, ok, eye = triangulate(u, rows + 0.5, angle, self.scan.camera, laser, self.scan.turntable)
@@ -140,7 +142,7 @@ class CloudBuilder:
                 n = int(inside.sum())
                 if n:
                     self._parts.append((pts[inside], eye[inside], conf[ok][inside], np.full(n, laser.id, np.int16),
-                                        index[ok][inside], rows[ok][inside].astype(np.int32)))
+                                        index[ok][inside], rows[ok][inside].astype(np.int32), cut[ok][inside]))
         self._pending, self._pending_points = [], 0
 
     def load(self, frame) -> RawFrame:
@@ -216,13 +218,15 @@ class LocalGap:
         return np.maximum(self.along, 0.5 * axial_radial(x, self.turntable)[1] * self.step)
 
 
-def stripe_support(c: Cloud, normals: np.ndarray, spacing: float, link: float, settings: dict):
+def stripe_support(points, frame, cut, normals, spacing: float, link: float, settings: dict):
     """(points, normals) along each frame's stripe between samples more than 2 spacings apart
     (cloud.along_stripes; segments up to `link`, the distance that joins neighbouring stripes), for
-    the Poisson mesher (`reconstruct.fill_stripes`); None when off."""
+    the Poisson mesher (`reconstruct.fill_stripes`; with `fill_clean_only`, only between points not
+    from cut stripe runs); None when off."""
     if not settings.get("fill_stripes", False) or settings.get("mesher", "poisson") != "poisson":
         return None
-    return cloudmod.along_stripes(c.points, c.frame, spacing, link, normals)
+    trusted = ~np.asarray(cut, bool) if settings.get("fill_clean_only", False) else None
+    return cloudmod.along_stripes(points, frame, spacing, link, normals, trusted)
 
 
 def frame_step_rad(scan: Scan, image_skip: int = 1) -> float:
@@ -396,7 +400,7 @@ def reconstruct(source, preset: dict, out_dir=None, truth_path=None, progress_st
         order = [f.index for f in scan.frames[::skip]]
         mesh = build_mesh(cloud.points, normals, settings, gap,
                           grid=(cloud.frame, cloud.row, order, int(settings.get("pixel_skip", 1)), full_turn(scan)),
-                          support=stripe_support(cloud, normals, gap.along, link, settings))
+                          support=stripe_support(cloud.points, cloud.frame, cloud.cut, normals, gap.along, link, settings))
     if len(mesh.faces) == 0:
         raise InputError(f"the mesher '{settings.get('mesher')}' produced no triangles from {len(cloud)} points", scan_dir)
     with OutputSet(out_dir) as staged:  # all result files move in together, or none

@@ -55,6 +55,9 @@ SCHEMA = {
         "outlier_std": (float, 0.1, 100.0),
         "outlier_relative": (bool,),  # density filter relative to each point's spacing along its stripe
         "fill_stripes": (bool,),  # poisson: points along the stripe between samples far apart join its input
+        "fill_clean_only": (bool,),  # fill_stripes only between samples not from stripe runs cut by an edge
+        "cut_at_edge": (bool,),  # a stripe run cut by an edge is located at its last lit pixel, not its centroid
+        "cut_cover_pct_L": (float, 0.0, 100.0),  # multi-pose: drop cut-run points with a clean point this near (% L)
         "cluster_min_fraction": (float, 0.0, 0.5),
         "cluster_min_frames": (int, 0, 100000),  # a smaller cluster seen in this many frames is kept (0: off)
         "normal_k": (int, 3, 200),

@@ -95,3 +95,26 @@ def test_relative_density_filter_keeps_a_sparsely_sampled_stretch_and_drops_spec
     relative = density_outliers(pts, k=8, std_ratio=3.0, scale=along)
     assert relative[sparse].all() and relative[~sparse & ~speck].all()
     assert not relative[speck].any()
+
+
+def test_cut_run_points_are_dropped_where_clean_points_measure_the_surface():
+    from turntable_scanner.core.cloud import uncovered_or_clean
+    clean = np.c_[np.arange(0, 10, 0.5), np.zeros(20), np.zeros(20)]  # a clean stripe
+    covered = np.array([[2.2, 0.3, 0.0]])  # a cut run's point beside it (possibly biased)
+    alone = np.array([[2.0, 5.0, 0.0]])  # a cut run's point with no clean point near: the only measurement
+    points = np.concatenate([clean, covered, alone])
+    cut = np.r_[np.zeros(20, bool), True, True]
+    keep = uncovered_or_clean(points, cut, radius=1.0)
+    assert keep[:20].all() and not keep[20] and keep[21]
+    assert uncovered_or_clean(points, np.zeros(22, bool), 1.0).all()
+
+
+def test_stripe_fill_skips_segments_with_an_end_from_a_cut_run():
+    from turntable_scanner.core.cloud import along_stripes
+    p = np.c_[np.zeros(4), [0.0, 1.0, 5.0, 9.0], np.zeros(4)]  # one stripe, gaps 1, 4, 4
+    frames = np.zeros(4, int)
+    filled, _ = along_stripes(p, frames, spacing=1.0, max_length=6.0)
+    assert len(filled) == 6  # 3 points in each of the two long gaps
+    trusted = np.array([True, True, True, False])  # the last point is from a cut run
+    filled, _ = along_stripes(p, frames, spacing=1.0, max_length=6.0, trusted=trusted)
+    assert len(filled) == 3 and np.all((filled[:, 1] > 1.0) & (filled[:, 1] < 5.0))

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from conftest import synthetic_stripe_image
-from turntable_scanner.core.detect import detect, detect_report2020, detect_subpixel, stripe_intensity
+from turntable_scanner.core.detect import detect, detect_report2020, detect_subpixel, stripe_intensity, subpixel_runs
 
 
 @pytest.mark.parametrize("peak", [0.8, 3.0], ids=["unsaturated", "saturated"])
@@ -134,9 +134,22 @@ def test_stripe_cut_by_an_edge_is_rejected_not_biased(peak):
     naive = detect_subpixel(intensity, threshold=0.08, min_width=2, min_support=0)
     naive_err = np.abs(naive.u - centres[naive.rows])
     assert naive_err[cut[naive.rows]].max() > 0.5  # what the cut does without the test
+    assert np.array_equal(naive.cut_flags(), cut[naive.rows])  # the cut runs are flagged, not dropped
     found = detect_subpixel(intensity, threshold=0.08, min_width=2, min_support=0, two_sided=True)
     assert set(found.rows) == set(np.flatnonzero(~cut))  # every whole profile kept, every cut one dropped
     assert np.abs(found.u - centres[found.rows]).max() < 0.1
+    # cut_at_edge: a cut run is placed on the edge that cut it (the outer border of its last lit
+    # pixel): the centre lies at or past the edge, the centre of gravity of what is left before it
+    flat = np.ascontiguousarray(intensity).ravel()
+    idx = np.flatnonzero(flat > 0.08)
+    edge = subpixel_runs(idx, flat[idx], intensity.shape, 0.08, min_width=2, min_support=0,
+                         intensity_at=lambda i: flat[i], cut_at_edge=True)
+    edge_err = np.abs(edge.u - centres[edge.rows])
+    assert set(edge.rows) == set(naive.rows)
+    c = cut[edge.rows]
+    assert np.all(edge_err[c] <= naive_err[c] + 1e-9) and edge_err[c].max() < 2.0
+    assert edge_err[c].mean() < naive_err[c].mean() - 0.5
+    assert np.abs(edge.u - naive.u)[~cut[edge.rows]].max() == 0.0  # whole profiles unchanged
 
 
 def test_two_sided_keeps_flat_plateaus_and_fading_runs_and_is_a_preset_setting():
