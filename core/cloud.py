@@ -185,7 +185,6 @@ def mean_spacing(points: np.ndarray, sample: int = 20000, seed: int = 0) -> floa
     return float(np.median(dist[:, 1]))
 
 
-
 def uncovered_or_clean(points: np.ndarray, cut: np.ndarray, radius: float) -> np.ndarray:
     """Mask of the points to keep: every point not from a cut stripe run, and those from cut runs
     (their centre may be biased by up to the stripe's width) with no clean point within `radius`,

@@ -185,9 +185,9 @@ def subpixel_runs(idx: np.ndarray, val: np.ndarray, shape: tuple[int, int], thre
             outside = np.zeros(one.size)
             if intensity_at is not None and inside.any():
                 outside[inside] = intensity_at(past[inside])
-            cut[one[outside < CUT_FRACTION * peak[one]]] = True
+            c1 = one[outside < CUT_FRACTION * peak[one]]
+            cut[c1] = True
             if cut_at_edge:  # the stripe's centre lies at or past the edge that cut it: put it on the edge
-                c1 = one[outside < CUT_FRACTION * peak[one]]
                 centre[c1] = np.where(at_end[c1], col[ends[c1]] + 1.0, col[starts[c1]])
     if two_sided:
         keep &= ~cut

@@ -220,4 +220,3 @@ def _merged_checks(builders, scans, scan_dirs) -> dict:
             if k not in ("frames", "flags"):
                 merged.setdefault("per_pose", {}).setdefault(d.name, {})[k] = v
     return merged
-

@@ -307,8 +307,9 @@ def clean_cloud(c: Cloud, settings: dict, scale: float, link: float | None = Non
     if k > 0 and len(c) > k:
         along = None
         if settings.get("outlier_relative", False):  # relative to each point's spacing along its stripe
-            along = np.maximum(cloudmod.stripe_neighbours(c.points, c.frame)[1], cloudmod.mean_spacing(c.points))
-            along[~np.isfinite(along)] = cloudmod.mean_spacing(c.points)
+            spacing = cloudmod.mean_spacing(c.points)
+            along = np.maximum(cloudmod.stripe_neighbours(c.points, c.frame)[1], spacing)
+            along[~np.isfinite(along)] = spacing
         c = c.subset(cloudmod.density_outliers(c.points, k=k, std_ratio=float(settings.get("outlier_std", 3.0)),
                                                scale=along))
     counts["after_density_filter"] = len(c)
