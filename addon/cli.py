@@ -142,9 +142,10 @@ def _reconstruct_flags(p):
 
 def _registration_flags(p):
     g = p.add_argument_group("multi-pose registration")
-    g.add_argument("--registration", choices=("nominal", "global"),
+    g.add_argument("--registration", choices=("nominal", "global", "report2020"),
                    help="nominal: start from each pose's recorded nominal rotation; global: FPFH + RANSAC with "
-                        "no prior (default: the preset's reconstruct.registration, nominal unless it says)")
+                        "no prior; report2020: the 2020 report's Open3D FPFH + RANSAC + ICP, not validated "
+                        "(default: the preset's reconstruct.registration, nominal unless it says)")
     g.add_argument("--registration-seed", type=int, default=0, help="RANSAC seed (default 0)")
     g.add_argument("--strict-registration", action="store_true",
                    help="fail (exit 2) when a pose's alignment is ambiguous or failed, instead of leaving it out")

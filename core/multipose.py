@@ -18,7 +18,7 @@ from .progress import Progress
 from .scan_format import load_scan
 from .timing import StageTimer
 
-MODES = ("nominal", "global")
+MODES = ("nominal", "global", "report2020")  # report2020: the 2020 report's Open3D registration, unvalidated
 
 
 class MergedGap:
@@ -127,7 +127,10 @@ def reconstruct_poses(scan_dirs, preset: dict, out_dir, truth_path=None, progres
         if opts["mode"] == "nominal" and prior is None:
             method_note = "scan.json has no source.pose.nominal_rotation: global registration"
         pcs = [reg.PoseCloud(c.points, n) for c, n in zip(clouds, normals)]
-        aligns, graph = reg.register_poses(pcs, prior, int(opts["seed"]))
+        if opts["mode"] == "report2020":
+            aligns, graph = reg.register_poses_report2020(pcs, int(opts["seed"]))
+        else:
+            aligns, graph = reg.register_poses(pcs, prior, int(opts["seed"]))
     L = reg.longest_axis(clouds[0].points)
     poses = []
     for d, scan, c, a in zip(scan_dirs, scans, clouds, aligns):

@@ -70,7 +70,7 @@ SCHEMA = {
         "poisson_depth": (int, 4, 12),
         "poisson_trim": (float, 0.5, 50.0),
         "delaunay_alpha": (float, 0.0, 1e9),
-        "registration": (str, ("nominal", "global")),  # multi-pose: from the recorded nominal poses, or no prior
+        "registration": (str, ("nominal", "global", "report2020")),  # multi-pose: from the recorded nominal poses, or no prior (report2020: the report's Open3D recipe)
     },
 }
 

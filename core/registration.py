@@ -305,6 +305,48 @@ def register_pair(src: PoseCloud, tgt: PoseCloud, nominal: np.ndarray | None = N
     return a
 
 
+REPORT2020_VOXEL = 0.05 / 1.5  # the report's 0.05 voxel on 1-2 m objects: 3.33 % of the longest axis L
+REPORT2020_ICP_ITERATIONS = 2000  # the report's cap on ICP iterations
+
+
+def register_poses_report2020(clouds: list[PoseCloud], seed: int = 0) -> tuple[list, None]:
+    """The 2020 report's registration, for the report-2020 baseline: Open3D's global registration
+    tutorial recipe (voxel_down_sample, normals radius 2 voxel / 30 neighbours, FPFH radius 5 voxel /
+    100 neighbours, registration_ransac_based_on_feature_matching with the tutorial's checkers and
+    RANSACConvergenceCriteria(100000, 0.999)), then registration_icp point-to-plane on the full
+    clouds at 0.4 voxel, at most 2000 iterations. Each pose k > 0 onto pose 0 (the report does not
+    say how it chained three or more poses); nothing is validated or left out, as in the report:
+    status 'ok' whatever came out, fitness and inlier RMSE as Open3D's ICP reports them."""
+    import open3d as o3d
+    reg = o3d.pipelines.registration
+    o3d.utility.random.seed(int(seed))
+    voxel = REPORT2020_VOXEL * longest_axis(clouds[0].points)
+
+    def prepare(c: PoseCloud):
+        full = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(c.points))
+        full.normals = o3d.utility.Vector3dVector(c.normals)  # point-to-plane ICP needs the target's normals
+        down = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(c.points)).voxel_down_sample(voxel)
+        down.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * voxel, max_nn=30))
+        feature = reg.compute_fpfh_feature(down, o3d.geometry.KDTreeSearchParamHybrid(radius=5 * voxel, max_nn=100))
+        return full, down, feature
+
+    method = "report2020: fpfh-ransac+icp (open3d)"
+    tgt, tgt_down, tgt_f = prepare(clouds[0])
+    out = [Alignment(np.eye(4), 1.0, 0.0, "reference", "reference")]
+    for c in clouds[1:]:
+        src, src_down, src_f = prepare(c)
+        coarse = reg.registration_ransac_based_on_feature_matching(
+            src_down, tgt_down, src_f, tgt_f, False, 1.5 * voxel, reg.TransformationEstimationPointToPoint(False), 3,
+            [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(1.5 * voxel)],
+            reg.RANSACConvergenceCriteria(100000, 0.999))
+        fine = reg.registration_icp(src, tgt, 0.4 * voxel, coarse.transformation, reg.TransformationEstimationPointToPlane(),
+                                    reg.ICPConvergenceCriteria(max_iteration=REPORT2020_ICP_ITERATIONS))
+        out.append(Alignment(np.asarray(fine.transformation).copy(), float(fine.fitness), float(fine.inlier_rmse), method,
+                             "ok", f"not validated (as the report): RANSAC fitness {coarse.fitness:.3f}, "
+                                   f"ICP at {0.4 * voxel:.4g} (0.4 voxel, voxel {100 * REPORT2020_VOXEL:.2f} % of L)"))
+    return out, None
+
+
 def information_matrix(src: np.ndarray, tgt: np.ndarray, m: np.ndarray, max_dist: float) -> np.ndarray:
     """6x6 information of an alignment from its correspondences (Open3D's convention: rotation first)."""
     tree = cKDTree(tgt)

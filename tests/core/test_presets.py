@@ -20,6 +20,7 @@ def test_report2020_preset_has_the_reports_defaults():
     rc = r["reconstruct"]
     assert (rc["detector"], rc["threshold"], rc["window"], rc["pixel_skip"], rc["image_skip"], rc["mesher"]) == \
         ("report2020", 140.0, 5, 4, 1, "delaunay")
+    assert rc["registration"] == "report2020"  # the report's Open3D registration, not this project's
 
 
 @pytest.mark.parametrize("bad, field", [

@@ -88,6 +88,25 @@ def test_three_poses_go_through_the_pose_graph():
         assert errors(a, t, c)["rotation_error_deg"] < 0.1
 
 
+def test_report2020_registration_recovers_the_true_transform_unvalidated():
+    tgt, src, true, _ = pose_clouds(steps(), "x90", 6.0)
+    aligns, graph = R.register_poses_report2020([tgt, src], seed=0)
+    assert graph is None and [a.status for a in aligns] == ["reference", "ok"]
+    a = aligns[1]
+    assert a.method == "report2020: fpfh-ransac+icp (open3d)" and "not validated" in a.message
+    e = errors(a, true, src)
+    # noise-free samples of an asymmetric block: Open3D's RANSAC + point-to-plane ICP lands within
+    # 0.01 degree; 0.5 degree and 0.5 % of L still tell a wrong RANSAC basin from the right one
+    assert e["rotation_error_deg"] < 0.5 and e["translation_error_pct_L"] < 0.5, e
+    assert 0.5 < a.fitness <= 1.0 and 0 < a.rmse < 0.4 * R.REPORT2020_VOXEL * R.longest_axis(tgt.points)
+
+
+def test_report2020_never_leaves_a_pose_out():
+    tgt, src, _, _ = pose_clouds(cylinder(), "x180", 5.0)  # ambiguous for the validated registration
+    aligns, _ = R.register_poses_report2020([tgt, src], seed=0)
+    assert aligns[1].status == "ok"
+
+
 @pytest.fixture(scope="module")
 def two_pose_scans(tmp_path_factory):
     from turntable_scanner.core.presets import load_preset, with_overrides
@@ -136,3 +155,17 @@ def test_ambiguous_pose_is_left_out_of_the_merge_or_fails_under_strict(two_pose_
     assert r["points"]["merged"] == r["points"]["per_pose"][0]["after_cluster_filter"]
     with pytest.raises(InputError, match="scan_01: ambiguous"):
         reconstruct(d, preset, out_dir=d / "strict", registration={"mode": "global", "strict": True})
+
+
+def test_reconstruct_with_report2020_registration_records_the_method(two_pose_scans):
+    from turntable_scanner.core.pipeline import reconstruct
+    preset, dirs = two_pose_scans
+    d = dirs["steps"]
+    r = reconstruct(d, preset, out_dir=d / "report2020", registration={"mode": "report2020"})
+    saved = json.loads((d / "report2020" / "report.json").read_text())["registration"]
+    assert saved["mode"] == "report2020" and saved["pose_graph"] is None
+    assert saved["merged"] == ["scan_00", "scan_01"] and saved["excluded"] == []
+    p1 = saved["poses"][1]
+    assert p1["method"] == "report2020: fpfh-ransac+icp (open3d)" and p1["status"] == "ok"
+    assert 0.0 < p1["fitness"] <= 1.0 and "rotation_error_deg" in p1
+    assert r["points"]["merged"] == sum(c["after_cluster_filter"] for c in r["points"]["per_pose"])
