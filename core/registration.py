@@ -11,6 +11,8 @@
   failed poses are left out of the merge (or the run stops, `strict`).
 - Three or more poses: an Open3D pose graph (edges to the reference certain, edges between the other
   poses uncertain loop closures), globally optimised with Levenberg-Marquardt.
+- register_poses_report2020: the 2020 report's registration for the report-2020 baseline (Open3D's
+  FPFH + RANSAC + ICP tutorial recipe, not validated), none of the above.
 """
 
 from __future__ import annotations
