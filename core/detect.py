@@ -10,6 +10,10 @@ Two detectors, chosen by name in a preset (`reconstruct.detector`):
   edge and stops there: the stripe was cut (by a depth edge or a shadow edge), and its centre of
   gravity lies off the stripe's centre by up to its width (the bird bath on its side, 400 frames
   at 960 x 540: 11 % of the runs, holding 96 % of the points more than 0.5 % of L off the surface).
+  Cut runs are kept and flagged (`cut`) unless `two_sided`; with `cut_flank_drop` those that rise
+  to their peak from under that fraction of it are dropped: the visible part is the flank of a
+  stripe cut near its centre (on that pose of the bird bath those points lie 0.2 % of L off at the
+  median, up to 0.93 %; flagged runs that start higher are off by 0.03-0.08 % at the median).
 - `report2020`: the 2020 report exactly: 8-bit intensity max(R - 0.5 G - 0.5 B, 0), horizontal
   Gaussian window of length 5, the row's maximum if above the threshold (140) and a local maximum,
   at the pixel centre (no sub-pixel).
@@ -138,7 +142,7 @@ def detect_subpixel(intensity: np.ndarray, threshold: float = 0.08, min_width: i
     threshold is on the linear intensity scale (0..1). A run is kept when its width is within
     [min_width, max_width], its profile is two-sided if `two_sided` (not the peak at one end only:
     the stripe falls off on both sides, not cut by an edge), and at least `min_support` of the rows
-    `row_step` above and below hold a run within `max_jump` px plus half this run's width
+    `row_step` above and below hold a run whose pixels come within `max_jump` px of this run's
     (continuity: a stripe running steeply across the image, as inside a vase's neck seen through its
     opening, moves by about its run's width from row to row; an isolated speck has no run near it).
     """
@@ -152,11 +156,12 @@ def detect_subpixel(intensity: np.ndarray, threshold: float = 0.08, min_width: i
 def subpixel_runs(idx: np.ndarray, val: np.ndarray, shape: tuple[int, int], threshold: float,
                   min_width: int = 1, max_width: int = 30, row_step: int = 1, max_jump: float = 3.0,
                   min_support: int = 1, two_sided: bool = False, intensity_at=None,
-                  cut_at_edge: bool = False) -> StripePoints:
+                  cut_at_edge: bool = False, flank_drop: float = 0.0) -> StripePoints:
     """detect_subpixel on the above-threshold pixels only: sorted flat indices into an image of
     `shape` (rows row_step apart) and their intensities. `intensity_at(flat indices)` gives the
     intensity of other pixels, for the two-sided test (the pixel past a one-sided run's peak end);
-    without it, every one-sided run counts as cut."""
+    without it, every one-sided run counts as cut. `flank_drop` > 0: a cut run that rises to its
+    peak from under this fraction of it is dropped (see `cut_flank_drop`)."""
     h, w = shape
     if idx.size == 0:
         return StripePoints.empty()
@@ -187,28 +192,41 @@ def subpixel_runs(idx: np.ndarray, val: np.ndarray, shape: tuple[int, int], thre
                 outside[inside] = intensity_at(past[inside])
             c1 = one[outside < CUT_FRACTION * peak[one]]
             cut[c1] = True
+            if flank_drop > 0:  # the flank of a stripe cut near its centre: its centre of gravity is off
+                far = np.where(at_end[c1], val[starts[c1]], val[ends[c1]])  # the run's other end
+                keep[c1[far < flank_drop * peak[c1]]] = False
             if cut_at_edge:  # the stripe's centre lies at or past the edge that cut it: put it on the edge
                 centre[c1] = np.where(at_end[c1], col[ends[c1]] + 1.0, col[starts[c1]])
     if two_sided:
         keep &= ~cut
     rows, u, peak, width, cut = row[starts][keep], centre[keep], peak[keep], width[keep], cut[keep]
     if rows.size and min_support > 0 and h > 1:
-        rows_keep = _continuity(rows, u, h, w, max_jump + 0.5 * (width - 1), min_support)
+        rows_keep = _continuity(rows, u, width, h, w, max_jump, min_support)
         rows, u, peak, cut = rows[rows_keep], u[rows_keep], peak[rows_keep], cut[rows_keep]
     confidence = np.clip((peak - threshold) / max(threshold, 1e-6), 0.0, 1.0)
     return StripePoints((rows * row_step).astype(np.int32), u, confidence, cut)
 
 
-def _continuity(rows, u, h, w, max_jump, min_support):
-    """Keep runs that have a run in an adjacent row within max_jump px (a number or one per run;
-    rows sorted, then u)."""
-    stride = w + 4 * np.max(max_jump) + 8  # one row's keys never reach the next row's
+def _continuity(rows, u, width, h, w, max_jump, min_support):
+    """Keep runs that have a run in an adjacent row whose pixels come within max_jump px of theirs:
+    centres at most max_jump + (width_a - 1)/2 + (width_b - 1)/2 apart (rows sorted, then u). A
+    stripe running steeply across the image (inside a vase's neck seen through its opening) moves
+    by about a run's width from row to row; an isolated speck has no run near it."""
+    half = 0.5 * (np.asarray(width, float) - 1)
+    reach = max_jump + half + half.max()  # the farthest any neighbour can be
+    stride = w + 4 * reach.max() + 8  # one row's keys never reach the next row's
     keys = rows * stride + u
     support = np.zeros(rows.size, int)
     for dr in (-1, 1):
-        lo = np.searchsorted(keys, (rows + dr) * stride + u - max_jump, side="left")
-        hi = np.searchsorted(keys, (rows + dr) * stride + u + max_jump, side="right")
-        support += hi > lo
+        lo = np.searchsorted(keys, (rows + dr) * stride + u - reach, side="left")
+        hi = np.searchsorted(keys, (rows + dr) * stride + u + reach, side="right")
+        n = hi - lo
+        if not n.any():
+            continue
+        who = np.repeat(np.arange(rows.size), n)  # every (run, candidate neighbour) pair
+        other = np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n) + np.repeat(lo, n)
+        near = np.abs(u[who] - u[other]) <= max_jump + half[who] + half[other]
+        support += np.bincount(who[near], minlength=rows.size) > 0
     return support >= min_support
 
 
@@ -245,6 +263,7 @@ def detect_frame(frame: RawFrame, settings: dict, background: RawFrame | None = 
                              max_width=int(settings.get("max_width", 30)), row_step=step,
                              two_sided=bool(settings.get("two_sided", False)),
                              cut_at_edge=bool(settings.get("cut_at_edge", False)),
+                             flank_drop=float(settings.get("cut_flank_drop", 0.0)),
                              intensity_at=lambda i: pixel_intensity(frame, i, background, step, color))
     back = None if background is None else background.linear()
     return detect(stripe_intensity(frame.linear(), back, color), settings)

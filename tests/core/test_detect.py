@@ -177,3 +177,39 @@ def test_stripe_running_steeply_across_the_image_is_kept():
     found = detect_subpixel(stripe_intensity(img), threshold=0.08, min_width=2, max_jump=3.0)
     assert set(found.rows) == set(rows)
     assert np.abs(found.u - centres[found.rows]).max() < 0.05
+
+
+def test_stripe_crossing_rows_at_a_shallow_angle_is_kept_and_specks_are_not():
+    """Inside a vase's neck seen through its opening the stripe runs almost along the rows: each
+    row's run is several pixels wide and the next row's starts about a run's width further. Two
+    runs are continuous when their pixels come within max_jump of each other (centres within
+    max_jump plus both half widths); measured on this centre distance alone, with the run's own
+    half width only, every run here (7 px apart, 6 px wide) would be rejected."""
+    rows = np.arange(30)
+    centres = 20.0 + 7.0 * rows + 0.3
+    u = np.arange(260) + 0.5
+    across = (u[None, :] - centres[:, None]) / np.sqrt(1 + 7.0 ** 2)
+    img = np.zeros((40, 260, 3), np.float32)
+    img[:30, :, 0] = 0.8 * np.exp(-0.5 * (across / 0.2) ** 2)
+    img[30, 150:152, 0] = 0.5  # a speck 12 px and more from the last rows' runs
+    img[36, 100:102, 0] = 0.5  # an isolated speck
+    found = detect_subpixel(stripe_intensity(img), threshold=0.08, min_width=2, max_jump=3.0)
+    assert set(found.rows) == set(rows)
+    assert np.abs(found.u - centres[found.rows]).max() < 0.05
+
+
+def test_cut_flank_drop_drops_cut_runs_rising_from_low_and_keeps_the_others_flagged():
+    """A run rising from 0.1 of its peak to a cut is the flank of a stripe cut near its centre (its
+    centre of gravity lies a pixel and more off): cut_flank_drop 0.3 drops it. A cut run that
+    starts at 0.6 of its peak is kept, flagged as cut; whole profiles are untouched."""
+    from turntable_scanner.core.detect import detect_frame
+    from turntable_scanner.core.images import RawFrame
+    img = np.zeros((30, 200, 3), np.float32)
+    img[0:10, 50:55, 0] = [0.08, 0.16, 0.32, 0.56, 0.8]  # steep flank, nothing past its peak end
+    img[10:20, 100:103, 0] = [0.48, 0.64, 0.8]  # starts high: kept, flagged
+    img[20:30, 150:155, 0] = [0.2, 0.6, 0.8, 0.6, 0.2]  # a whole profile
+    for drop, rows in ((0.0, set(range(30))), (0.3, set(range(10, 30)))):
+        found = detect_frame(RawFrame(img, 1.0), {"detector": "subpixel", "threshold": 0.05, "min_width": 2,
+                                                   "cut_flank_drop": drop})
+        assert set(found.rows) == rows
+        assert np.array_equal(found.cut_flags(), found.rows < 20)
