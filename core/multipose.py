@@ -100,7 +100,7 @@ def reconstruct_poses(scan_dirs, preset: dict, out_dir, truth_path=None, progres
     with ThreadPoolExecutor(max_workers=1) as post:
         cleaned = []
         for k, (d, scan) in enumerate(zip(scan_dirs, scans)):
-            b = pl.CloudBuilder(scan, settings, timer, layouts)
+            b = pl.CloudBuilder(scan, settings, timer, layouts, merge=True)
             frames = scan.frames[::skip]
             b.read_and_add_all(frames, Progress(len(frames), f"{d.name} frame", progress_stream, every=max(1, len(frames) // 10)))
             raw = b.cloud()

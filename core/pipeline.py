@@ -64,9 +64,13 @@ def floor_margin(scan: Scan, settings: dict) -> float:
 class CloudBuilder:
     """Turns frames into object-frame points, one frame at a time."""
 
-    def __init__(self, scan: Scan, settings: dict, timer: StageTimer | None = None, layouts: dict | None = None):
-        """`layouts`: the frames' TIFF layouts by path, from validate.check_frames (headers read once)."""
+    def __init__(self, scan: Scan, settings: dict, timer: StageTimer | None = None, layouts: dict | None = None,
+                 merge: bool = False):
+        """`layouts`: the frames' TIFF layouts by path, from validate.check_frames (headers read once).
+        `merge`: this pose's cloud joins a multi-pose merge: `cut_flank_drop` applies (a single
+        pose keeps those cut runs: there they are the only measurement of what they see)."""
         self.scan, self.settings = scan, settings
+        self._detect_settings = settings if merge else {**settings, "cut_flank_drop": 0.0}
         self.layouts = layouts or {}
         self.timer = timer or StageTimer()
         self.floor = floor_margin(scan, settings)
@@ -98,7 +102,7 @@ class CloudBuilder:
         timer = timer or self.timer
         background = self.background(frame, timer)
         with timer.stage("detect"):
-            return detect_frame(image, self.settings, background, self._color(frame))
+            return detect_frame(image, self._detect_settings, background, self._color(frame))
 
     def add_frame(self, frame, image: RawFrame | np.ndarray) -> int:
         """Detect the stripe in one frame: as stored (RawFrame, from disk) or as linear float RGB

@@ -56,7 +56,7 @@ SCHEMA = {
         "outlier_relative": (bool,),  # density filter relative to each point's spacing along its stripe
         "fill_stripes": (bool,),  # poisson: points along the stripe between samples far apart join its input
         "fill_clean_only": (bool,),  # fill_stripes only between samples not from stripe runs cut by an edge
-        "cut_flank_drop": (float, 0.0, 1.0),  # drop cut runs rising from under this fraction of their peak
+        "cut_flank_drop": (float, 0.0, 1.0),  # multi-pose: drop cut runs rising from under this fraction of their peak
         "cut_at_edge": (bool,),  # a stripe run cut by an edge is located at its last lit pixel, not its centroid
         "cut_cover_pct_L": (float, 0.0, 100.0),  # multi-pose: drop cut-run points with a clean point this near (% L)
         "cluster_min_fraction": (float, 0.0, 0.5),

@@ -157,3 +157,25 @@ def test_laser_off_frames_make_detection_robust_to_a_red_textured_object(tmp_pat
     print("95th percentile cloud error, fraction of L: with laser-off", err_off, "without", err_plain)
     assert err_off < 0.002
     assert err_plain > 5 * err_off
+
+
+def test_cut_flank_drop_applies_to_the_poses_of_a_merge_only():
+    """`cut_flank_drop` (default preset) drops the cut runs that rise from low to their peak, but
+    only from a pose that joins a multi-pose merge: a single pose keeps them (there they are the
+    only measurement of what they see; dropping them cost 0.3-1.1 points of backward accuracy on
+    the single-pose comparison)."""
+    from turntable_scanner.core.pipeline import CloudBuilder
+    from turntable_scanner.core.presets import load_preset, with_overrides
+    from turntable_scanner.core.rig_geometry import build_rig
+    from turntable_scanner.core.scan_format import Frame, Scan
+    from turntable_scanner.core.simulate import image_size
+    preset = with_overrides(load_preset("default"), **{"capture.resolution_percent": 10})
+    assert preset["reconstruct"]["cut_flank_drop"] > 0
+    w, h = image_size(preset)
+    geo = build_rig(0.1, 0.2, w, h, preset["rig"])
+    scan = Scan(geo.camera, [geo.laser], geo.turntable, [Frame(0, "unused", 0.0)])
+    img = np.zeros((h, w, 3), np.float32)
+    img[20:30, 80:85, 0] = [0.1, 0.2, 0.4, 0.7, 1.0]  # the flank of a stripe cut near its centre
+    img[30:40, 80:85, 0] = [0.3, 0.8, 1.0, 0.8, 0.3]  # a whole profile
+    for merge, n in ((False, 20), (True, 10)):
+        assert CloudBuilder(scan, preset["reconstruct"], merge=merge).add_frame(scan.frames[0], img) == n
