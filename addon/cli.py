@@ -22,6 +22,13 @@ EXIT_OK, EXIT_INTERNAL, EXIT_INPUT, EXIT_FLAGGED = 0, 1, 2, 3
 UP_CHOICES = ("+X", "-X", "+Y", "-Y", "+Z", "-Z")
 
 
+def _choices(section: str, key: str) -> tuple:
+    """The values a preset allows for section.key (core.presets.SCHEMA): the flag that overrides it
+    offers the same."""
+    from ..core.presets import SCHEMA
+    return SCHEMA[section][key][1]
+
+
 def build_parser() -> argparse.ArgumentParser:
     from ..core.validate import MAX_FACES
     p = argparse.ArgumentParser(prog="turntable-scanner",
@@ -44,7 +51,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--preset", default="default", help="preset name in presets/ or a .json path (default: default)")
     s.add_argument("--frames", type=int, help="frames per turn (overrides the preset)")
     s.add_argument("--resolution", type=int, metavar="PCT", help="resolution percentage of the preset's image size")
-    s.add_argument("--engine", choices=("eevee", "cycles", "raycast"),
+    s.add_argument("--engine", choices=_choices("capture", "engine"),
                    help="render engine (overrides the preset); raycast is the analytic renderer, no Blender needed")
     s.add_argument("--samples", type=int, help="render samples per pixel (overrides the preset)")
     s.add_argument("--laser-off", action="store_true", default=None,
@@ -83,7 +90,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="mesh files or 'suzanne'; FILE@+Y names the file's up axis (default +Z)")
     c.add_argument("--out", required=True, type=Path, help="result directory: one folder per object, compare.md/.csv/.json")
     c.add_argument("--presets", nargs="+", default=["default", "report-2020"], help="presets to compare")
-    c.add_argument("--meshers", nargs="+", choices=("poisson", "delaunay", "alpha", "ball_pivoting", "grid"),
+    c.add_argument("--meshers", nargs="+", choices=_choices("reconstruct", "mesher"),
                    help="reconstruct each preset once per mesher (to choose a mesher by measurement)")
     c.add_argument("--capture", default="default", help="preset whose capture settings make the frames")
     c.add_argument("--table", default="compare", help="name of the table files in --out (default: compare)")
@@ -131,18 +138,18 @@ def build_parser() -> argparse.ArgumentParser:
 def _reconstruct_flags(p):
     """The 2020 report's parameters as flags (they override the preset's reconstruct section)."""
     g = p.add_argument_group("reconstruction overrides")
-    g.add_argument("--detector", choices=("subpixel", "report2020"))
+    g.add_argument("--detector", choices=_choices("reconstruct", "detector"))
     g.add_argument("--threshold", type=float, help="laser threshold (0..1 linear for subpixel, 0..255 for report2020)")
     g.add_argument("--window", type=int, help="Gaussian window length of the report2020 detector")
     g.add_argument("--pixel-skip", type=int, help="use every Nth image row")
     g.add_argument("--image-skip", type=int, help="use every Nth frame")
-    g.add_argument("--mesher", choices=("poisson", "delaunay", "alpha", "ball_pivoting", "grid"))
+    g.add_argument("--mesher", choices=_choices("reconstruct", "mesher"))
     g.add_argument("--csv", type=Path, help="append a row of results to this CSV file")
 
 
 def _registration_flags(p):
     g = p.add_argument_group("multi-pose registration")
-    g.add_argument("--registration", choices=("nominal", "global", "report2020"),
+    g.add_argument("--registration", choices=_choices("reconstruct", "registration"),
                    help="nominal: start from each pose's recorded nominal rotation; global: FPFH + RANSAC with "
                         "no prior; report2020: the 2020 report's Open3D FPFH + RANSAC + ICP, not validated "
                         "(default: the preset's reconstruct.registration, nominal unless it says)")

@@ -202,13 +202,13 @@ def subpixel_runs(idx: np.ndarray, val: np.ndarray, shape: tuple[int, int], thre
         keep &= ~cut
     rows, u, peak, width, cut = row[starts][keep], centre[keep], peak[keep], width[keep], cut[keep]
     if rows.size and min_support > 0 and h > 1:
-        rows_keep = _continuity(rows, u, width, h, w, max_jump, min_support)
+        rows_keep = _continuity(rows, u, width, w, max_jump, min_support)
         rows, u, peak, cut = rows[rows_keep], u[rows_keep], peak[rows_keep], cut[rows_keep]
     confidence = np.clip((peak - threshold) / max(threshold, 1e-6), 0.0, 1.0)
     return StripePoints((rows * row_step).astype(np.int32), u, confidence, cut)
 
 
-def _continuity(rows, u, width, h, w, max_jump, min_support):
+def _continuity(rows, u, width, w, max_jump, min_support):
     """Keep runs that have a run in an adjacent row whose pixels come within max_jump px of theirs:
     centres at most max_jump + (width_a - 1)/2 + (width_b - 1)/2 apart (rows sorted, then u). A
     stripe running steeply across the image (inside a vase's neck seen through its opening) moves

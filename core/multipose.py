@@ -14,11 +14,12 @@ from . import registration as reg
 from .errors import InputError
 from .mesh_io import write_cloud
 from .meshing import build_mesh
+from .presets import SCHEMA
 from .progress import Progress
 from .scan_format import load_scan
 from .timing import StageTimer
 
-MODES = ("nominal", "global", "report2020")  # report2020: the 2020 report's Open3D registration, unvalidated
+MODES = SCHEMA["reconstruct"]["registration"][1]  # report2020: the 2020 report's Open3D registration, unvalidated
 
 
 class MergedGap:
