@@ -90,8 +90,7 @@ def reconstruct_poses(scan_dirs, preset: dict, out_dir, truth_path=None, progres
             scale, link = pl.sampling_distances(raw, scan, skip)
             c, n_counts = pl.clean_cloud(raw, settings, scale, link)
         with part.stage("normals"):
-            nrm = cloudmod.oriented_normals(c.points, c.viewpoints, k=int(settings.get("normal_k", 16)),
-                                            radius=float(settings.get("normal_radius", 1.5)) * scale)
+            nrm = pl.cloud_normals(c, settings, scale)
         gap = pl.LocalGap(scan, cloudmod.mean_spacing(c.points), pl.frame_step_rad(scan, skip))
         with part.stage("filter"):
             support = pl.stripe_support(c.points, c.frame, c.cut, nrm, gap.along, link, settings)

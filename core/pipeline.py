@@ -233,6 +233,13 @@ def stripe_support(points, frame, cut, normals, spacing: float, link: float, set
     return cloudmod.along_stripes(points, frame, spacing, link, normals, trusted)
 
 
+def cloud_normals(c: Cloud, settings: dict, scale: float) -> np.ndarray:
+    """Normals of a cleaned pose cloud, oriented towards each point's camera position
+    (`normal_k` neighbours within `normal_radius` x the sampling scale: cloud.oriented_normals)."""
+    return cloudmod.oriented_normals(c.points, c.viewpoints, k=int(settings.get("normal_k", 16)),
+                                     radius=float(settings.get("normal_radius", 1.5)) * scale)
+
+
 def frame_step_rad(scan: Scan, image_skip: int = 1) -> float:
     if len(scan.frames) < 2:
         return 0.0
@@ -387,8 +394,7 @@ def reconstruct(source, preset: dict, out_dir=None, truth_path=None, progress_st
     counts = {"detected": builder.points_detected, **counts}
     extra = {"checks": builder.checks.summary(scan), **(extra or {})}
     with timer.stage("normals"):
-        normals = cloudmod.oriented_normals(cloud.points, cloud.viewpoints, k=int(settings.get("normal_k", 16)),
-                                            radius=float(settings.get("normal_radius", 1.5)) * scale)
+        normals = cloud_normals(cloud, settings, scale)
     with timer.stage("lasers"):
         consistency = laser_consistency(cloud, normals, scan.units)
     extra = {**({"laser_consistency": consistency} if consistency else {}), **(extra or {})}
