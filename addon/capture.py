@@ -1,9 +1,11 @@
 """Capture: render the turntable sequence into a scan directory, one frame at a time.
 
-`ScanJob.step()` renders one frame, writes it atomically, and feeds it to the reconstruction
-in-process (the frame is read back from disk: in background mode Render Result holds no pixels).
-The command line loops over step(); the UI calls it from a timer. Frames already on disk are
-reused on --resume, so a cancelled or crashed scan loses nothing.
+`ScanJob.step()` renders one frame of one pose, writes it atomically, and feeds it to the
+reconstruction in-process (the frame is read back from disk: in background mode Render Result holds
+no pixels). `ObjectScan` runs every pose of one object: it places the object for each pose as
+planned (core.poses) and steps through the poses' ScanJobs. The command line loops over its
+step(); the UI calls it from a timer. Frames already on disk are reused on --resume, so a
+cancelled or crashed scan loses nothing.
 """
 
 from __future__ import annotations
@@ -127,10 +129,6 @@ class ScanJob:
         self.progress.step(note)
         return not self.done
 
-    def run(self) -> None:
-        while self.step():
-            pass
-
     def reconstruct(self, progress_stream=None, extra: dict | None = None) -> dict:
         rigmod.set_turntable_angle(0.0)
         secs = self.render_seconds[1:] or self.render_seconds  # first frame includes shader compilation
@@ -140,6 +138,126 @@ class ScanJob:
                    "engine": self.scene.render.engine}
         return pipeline.reconstruct(self.scan_dir, self.preset, out_dir=self.out_dir, progress_stream=progress_stream,
                                     timer=self.timer, builder=self.builder, extra={"capture": capture, **(extra or {})})
+
+
+class ObjectScan:
+    """Every pose of one object's scan, one frame per step(), for the command line and the UI alike.
+
+    `poses` as `scan --poses` (default: the preset's capture.poses): `1` scans the object where it
+    is (one ScanJob, no placement); otherwise the poses are planned on the object's mesh as it is
+    now (core.poses.plan_poses, `auto` from the scannable surface) and each pose's ScanJob is made
+    when its turn comes, with the object's matrix set to that pose's placement. cancel() and the
+    end of a pose sequence put the object back; a resumed scan plans the same poses again and
+    reuses every frame on disk, so it continues at the pose and frame where it stopped."""
+
+    def __init__(self, scene, ob, out_dir, preset: dict, poses=None, pose_seed: int = 0, resume: bool = False,
+                 progress_stream=None, object_name: str | None = None, units: str = "m"):
+        from ..core.poses import check_pose_dirs, parse_spec, plan_poses
+        from ..core.scannable import pose_coverage
+        self.scene, self.ob, self.preset = scene, ob, preset
+        self.out_dir = Path(out_dir)
+        self._job_args = {"resume": resume, "progress_stream": progress_stream, "object_name": object_name,
+                          "units": units}
+        spec = preset["capture"].get("poses", 1) if poses is None else poses
+        self.plan = None
+        if parse_spec(spec) != []:
+            _turntable_home()
+            self.base = ob.matrix_world.copy()
+            self.plan = plan_poses(TriMesh(*rigmod.mesh_arrays(ob)), spec, pose_seed, coverage=pose_coverage(preset))
+            check_pose_dirs(self.out_dir, len(self.plan))
+        self.jobs: list[ScanJob] = []
+        self._start_pose(0)
+
+    def _place(self, k: int) -> None:
+        from mathutils import Matrix
+        _turntable_home()  # the turntable (the object's parent) back at 0 first
+        self.ob.matrix_world = Matrix(self.plan[k].placement.tolist()) @ self.base
+
+    def _start_pose(self, k: int) -> None:
+        extra = {}
+        if self.plan is not None:
+            from ..core.poses import truth_pose
+            self._place(k)
+            extra = {"pose_index": k, "truth_pose": truth_pose(self.plan, k), "pose_info": self.plan[k].scan_info()}
+        self.jobs.append(ScanJob(self.scene, self.ob, self.out_dir, self.preset, **self._job_args, **extra))
+
+    @property
+    def job(self) -> ScanJob:
+        """The current pose's ScanJob."""
+        return self.jobs[-1]
+
+    @property
+    def builder(self):
+        return self.job.builder
+
+    @property
+    def n_poses(self) -> int:
+        return 1 if self.plan is None else len(self.plan)
+
+    @property
+    def pose(self) -> int:
+        return len(self.jobs) - 1
+
+    @property
+    def total(self) -> int:
+        """Frames of every pose (each pose has the same turntable sequence)."""
+        return self.n_poses * self.job.total
+
+    @property
+    def index(self) -> int:
+        """Frames done over every pose."""
+        return self.pose * self.job.total + self.job.index
+
+    @property
+    def rendered(self) -> int:
+        return sum(j.rendered for j in self.jobs)
+
+    @property
+    def reused(self) -> int:
+        return sum(j.reused for j in self.jobs)
+
+    @property
+    def done(self) -> bool:
+        return self.job.done and self.pose + 1 >= self.n_poses
+
+    def step(self) -> bool:
+        """One frame of the current pose (the next pose is set up once its predecessor is done).
+        False when every pose is done."""
+        if self.job.done and not self.done:
+            self._start_pose(self.pose + 1)
+        self.job.step()
+        return not self.done
+
+    def run(self) -> None:
+        while self.step():
+            pass
+
+    def cancel(self) -> None:
+        """Put the object back as it was before the scan (the frames stay on disk)."""
+        if self.plan is not None:
+            _turntable_home()
+            self.ob.matrix_world = self.base
+
+    def reconstruct(self, progress_stream=None, extra: dict | None = None, registration: dict | None = None) -> dict:
+        """One pose: its cloud, mesh and report (ScanJob.reconstruct). Several: the object back in the
+        first pose (the result's frame), then registration, merge, mesh and report of every pose."""
+        if self.plan is None:
+            return self.job.reconstruct(progress_stream, extra)
+        self._place(0)
+        capture = [{"scan": j.scan_dir.name, "frames_rendered": j.rendered, "frames_reused": j.reused,
+                    "seconds_per_frame": round(float(np.mean(j.render_seconds)), 3) if j.render_seconds else None}
+                   for j in self.jobs]
+        return pipeline.reconstruct(self.out_dir, self.preset, out_dir=self.out_dir, progress_stream=progress_stream,
+                                    extra={**(extra or {}), "capture": {"engine": self.scene.render.engine,
+                                                                        "poses": capture}},
+                                    registration=registration)
+
+
+def _turntable_home() -> None:
+    """The turntable at 0 degrees and the scene's matrices updated (when there is a rig)."""
+    if rigmod.TURNTABLE in bpy.data.objects:
+        rigmod.set_turntable_angle(0.0)
+        bpy.context.view_layer.update()
 
 
 @contextmanager
@@ -171,12 +289,13 @@ def reset_scene():
 
 def scan_file(mesh_spec: str, out_dir, preset: dict, resume: bool = False, progress_stream=None,
               reconstruct: bool = True, up: str = "+Z", units: str = "auto", max_faces: int = MAX_FACES,
-              poses="1", pose_seed: int = 0, registration: dict | None = None) -> dict:
+              poses=None, pose_seed: int = 0, registration: dict | None = None) -> dict:
     """Headless scan of a mesh file (or 'suzanne'): new scene, rig, frames, reconstruction, report.
 
     The mesh is checked first (core.validate: size, units, faces, manifoldness, placement); what was
     found goes into report.json under `input`, its warnings to progress_stream (stderr). `poses` as
-    `scan --poses` (core.poses): each pose turns and places the object before its turn."""
+    `scan --poses` (core.poses; default the preset's capture.poses): each pose turns and places the
+    object before its turn (ObjectScan, the same as the UI's Scan)."""
     import sys
     out_dir = Path(out_dir).resolve()
     name = "suzanne" if mesh_spec.lower() == "suzanne" else Path(mesh_spec).stem
@@ -184,6 +303,7 @@ def scan_file(mesh_spec: str, out_dir, preset: dict, resume: bool = False, progr
     for w in check.get("warnings", []):
         print(f"turntable-scanner: warning: {w}", file=progress_stream or sys.stderr)
     extra = {"input": check}
+    poses = preset["capture"].get("poses", 1) if poses is None else poses
     if preset["capture"].get("engine") == "raycast":
         return _raycast_scan(mesh, name, out_dir, preset, resume, progress_stream, reconstruct, check["units"], extra,
                              poses, pose_seed, registration)
@@ -191,19 +311,15 @@ def scan_file(mesh_spec: str, out_dir, preset: dict, resume: bool = False, progr
         from ..core.errors import InputError
         raise InputError("two lasers are simulated by the raycast engine only (--engine raycast); the "
                          "Blender rig has one laser", preset.get("name"), "rig.lasers")
-    from ..core.poses import parse_spec
-    if parse_spec(poses) != []:
-        return _blender_poses(mesh_spec, mesh, name, out_dir, preset, resume, progress_stream, reconstruct, up,
-                              check["units"], extra, poses, pose_seed, registration)
     scene = reset_scene()
     ob = (rigmod.mesh_object_from_file("suzanne", up=up) if mesh_spec.lower() == "suzanne"
           else rigmod.object_from_trimesh(mesh, name))
-    job = ScanJob(scene, ob, out_dir, preset, resume=resume, progress_stream=progress_stream, object_name=name,
-                  units=check["units"])
+    job = ObjectScan(scene, ob, out_dir, preset, poses, pose_seed, resume=resume, progress_stream=progress_stream,
+                     object_name=name, units=check["units"])
     job.run()
     if not reconstruct:
-        return {"scan_dir": str(job.scan_dir)}
-    return job.reconstruct(progress_stream, extra)
+        return {"scan_dir": str(job.jobs[0].scan_dir)}
+    return job.reconstruct(progress_stream, extra, registration)
 
 
 def load_checked_mesh(mesh_spec: str, up: str = "+Z", units: str = "auto", max_faces: int = MAX_FACES):
@@ -216,38 +332,6 @@ def load_checked_mesh(mesh_spec: str, up: str = "+Z", units: str = "auto", max_f
     check_mesh_file(mesh_spec, max_faces)
     mesh, check = inspect_mesh(load_trimesh(mesh_spec, up), mesh_spec, units, max_faces)
     return mesh, check.as_dict()
-
-
-def _blender_poses(mesh_spec, mesh, name, out_dir, preset, resume, progress_stream, reconstruct, up, units, extra,
-                   poses, seed, registration):
-    """Several poses with Blender: the object's matrix is set to each planned placement before its turn."""
-    from mathutils import Matrix
-
-    from ..core.poses import check_pose_dirs, plan_poses, truth_pose
-    from ..core.scannable import pose_coverage
-    scene = reset_scene()
-    ob = (rigmod.mesh_object_from_file("suzanne", up=up) if mesh_spec.lower() == "suzanne"
-          else rigmod.object_from_trimesh(mesh, name))
-    base = np.array(ob.matrix_world)
-    plan = plan_poses(TriMesh(*rigmod.mesh_arrays(ob)), poses, seed, coverage=pose_coverage(preset))
-    check_pose_dirs(out_dir, len(plan))
-    jobs, capture = [], []
-    for pose in plan:
-        if pose.index:
-            rigmod.set_turntable_angle(0.0)
-            bpy.context.view_layer.update()  # the turntable (the object's parent) back at 0 first
-        ob.matrix_world = Matrix(pose.placement.tolist()) @ Matrix(base.tolist())
-        job = ScanJob(scene, ob, out_dir, preset, resume=resume, pose_index=pose.index, progress_stream=progress_stream,
-                      object_name=name, units=units, truth_pose=truth_pose(plan, pose.index), pose_info=pose.scan_info())
-        job.run()
-        jobs.append(job)
-        capture.append({"scan": job.scan_dir.name, "frames_rendered": job.rendered, "frames_reused": job.reused,
-                        "seconds_per_frame": round(float(np.mean(job.render_seconds)), 3) if job.render_seconds else None})
-    if not reconstruct:
-        return {"scan_dir": str(jobs[0].scan_dir)}
-    return pipeline.reconstruct(out_dir, preset, out_dir=out_dir, progress_stream=progress_stream,
-                                extra={**extra, "capture": {"engine": scene.render.engine, "poses": capture}},
-                                registration=registration)
 
 
 def load_trimesh(mesh_spec: str, up: str = "+Z") -> TriMesh:

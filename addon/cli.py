@@ -58,10 +58,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also render a laser-off frame at every step (subtracted before detection)")
     s.add_argument("--resume", action="store_true", help="continue a scan in --out from the frames on disk")
     s.add_argument("--no-reconstruct", action="store_true", help="only render the frames and scan.json")
-    s.add_argument("--poses", default="1", metavar="SPEC",
+    s.add_argument("--poses", default=None, metavar="SPEC",
                    help="poses (turntable passes): 1, 2 (then upside down), 3 (then on its side), auto (each next "
                         "pose shows most of what the earlier missed, at most 3), or the rotations of the later "
-                        "poses, e.g. x180,y90z30 (axis-angle terms applied left to right)")
+                        "poses, e.g. x180,y90z30 (axis-angle terms applied left to right); default: the preset's "
+                        "capture.poses")
     s.add_argument("--pose-seed", type=int, default=0, help="seed of the poses' random in-plane turns (default 0)")
     _registration_flags(s)
     s.add_argument("--heatmap", action="store_true",

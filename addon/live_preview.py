@@ -14,6 +14,7 @@ import bpy
 import numpy as np
 
 from . import rig as rigmod
+from .compat import set_modifier_input
 
 PREVIEW = "Scanner Live Cloud"
 NODES = "Scanner Points"
@@ -61,7 +62,7 @@ def point_object(name: str, coll, points: np.ndarray, radius: float, color=(0.1,
     mod = ob.modifiers.get(NODES) or ob.modifiers.new(NODES, "NODES")
     mod.node_group = _node_group()
     key = mod.node_group.interface.items_tree["Radius"].identifier
-    mod[key] = float(radius)
+    set_modifier_input(mod, key, float(radius))
     return ob
 
 

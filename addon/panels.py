@@ -160,6 +160,17 @@ class VIEW3D_PT_turntable_scanner_results(_Base, bpy.types.Panel):
                 grid.label(text=f"{value:.2f}" if value >= 0 else "-")
         else:
             lay.label(text="No result yet: Scan, or Import Result", icon="INFO")
+        if len(s.registration_poses) > 1:  # a multi-pose result: how each pose was registered
+            box = lay.box()
+            box.label(text="Registration")
+            grid = box.grid_flow(columns=4, even_columns=True)
+            for head in ("Pose", "Status", "RMSE % L", "Rot. err"):
+                grid.label(text=head)
+            for row in s.registration_poses:
+                grid.label(text=row.scan)
+                grid.label(text=row.status, icon="CHECKMARK" if row.status in ("ok", "reference") else "ERROR")
+                grid.label(text=f"{row.rmse_pct_L:.3f}")
+                grid.label(text=f"{row.rotation_error_deg:.2f} deg" if row.rotation_error_deg >= 0 else "-")
         lay.prop(s, "result_layout", text="")
         op = lay.operator("scanner.import_result", icon="IMPORT")
         op.layout = s.result_layout

@@ -10,10 +10,11 @@ from __future__ import annotations
 from contextlib import contextmanager
 
 import bpy
-from bpy.props import (BoolProperty, EnumProperty, FloatProperty, FloatVectorProperty, IntProperty,
-                       StringProperty)
+from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty, FloatVectorProperty,
+                       IntProperty, StringProperty)
 
 from ..core.presets import load_preset
+from .compat import BLEND_RELATIVE_PATH
 
 _DEFAULT = load_preset("default")  # property defaults: the default preset, else the core's own default
 
@@ -109,9 +110,18 @@ def _update_teach_frame(self, context):
         print(f"turntable_scanner: teaching view not updated: {exc}")
 
 
-# Blender 5.0 warns about "//" paths unless the property says it supports them (4.2 lacks the option).
-_BLEND_RELATIVE = {"options": {"PATH_SUPPORTS_BLEND_RELATIVE"}} if bpy.app.version >= (5, 0, 0) else {}
 _RIG = {"update": _update_rig}
+
+
+class ScannerPoseRow(bpy.types.PropertyGroup):
+    """One pose of a multi-pose result's registration (report.json registration.poses), for the Results panel."""
+    scan: StringProperty(name="Scan")
+    status: StringProperty(name="Status")
+    fitness: FloatProperty(name="Fitness")
+    rmse_pct_L: FloatProperty(name="RMSE % of L")
+    rotation_error_deg: FloatProperty(name="Rotation error", default=-1.0,
+                                      description="Against the true pose (simulated scans; -1: unknown)")
+    message: StringProperty(name="Message")
 
 
 class ScannerSettings(bpy.types.PropertyGroup):
@@ -217,7 +227,7 @@ class ScannerSettings(bpy.types.PropertyGroup):
                                  max=100.0, description="Longest grid edge, in sampling distances")
     delaunay_alpha: FloatProperty(name="Alpha", default=_d("reconstruct", "delaunay_alpha", 0.0), min=0.0, max=1e9)
 
-    output_dir: StringProperty(name="Output", subtype="DIR_PATH", default="//scan_result", **_BLEND_RELATIVE,
+    output_dir: StringProperty(name="Output", subtype="DIR_PATH", default="//scan_result", **BLEND_RELATIVE_PATH,
                                description="Result directory: scan_00/ frames, cloud, mesh, report")
     # results
     last_report: StringProperty(name="Report", subtype="FILE_PATH", default="")
@@ -226,6 +236,8 @@ class ScannerSettings(bpy.types.PropertyGroup):
     total_pct: FloatProperty(name="Total %", default=-1.0)
     max_forward_pct_L: FloatProperty(name="Max forward % of L", default=-1.0)
     fscore_pct: FloatProperty(name="F-score 0.5 %", default=-1.0)
+    registration_poses: CollectionProperty(type=ScannerPoseRow, name="Registration",
+                                           description="Each pose's registration in the last multi-pose result")
     result_layout: EnumProperty(name="Layout", default="side_by_side",
                                 items=[("side_by_side", "Side by Side", "The ground truth beside the reconstruction (+X)"),
                                        ("overlay", "Overlay", "The ground truth in place, over the reconstruction")],
@@ -283,7 +295,7 @@ def apply_preset(settings: ScannerSettings, preset: dict) -> None:
                 setattr(settings, prop, value)
 
 
-CLASSES = (ScannerSettings,)
+CLASSES = (ScannerPoseRow, ScannerSettings)
 
 
 def attach():

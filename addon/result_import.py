@@ -29,6 +29,7 @@ import numpy as np
 from ..core.errors import InputError
 from ..core.evaluate import ACCURACY_FRACTION, point_to_mesh
 from ..core.mesh_io import TriMesh, read_mesh
+from .compat import node_tree
 
 COLLECTION = "Turntable Scanner Result"
 RECON_NAME = "Scan Reconstruction"
@@ -122,14 +123,6 @@ def _scene_of(context_or_scene):
     return context_or_scene.scene
 
 
-def _node_tree(mat):
-    nt = mat.node_tree
-    if nt is None:  # Blender 4.2 makes node trees on request (use_nodes is deprecated in 5.0)
-        mat.use_nodes = True
-        nt = mat.node_tree
-    return nt
-
-
 def _fill_ramp(ramp_node):
     cr = ramp_node.color_ramp
     cr.interpolation = "LINEAR"
@@ -149,7 +142,7 @@ def heatmap_material(name: str = MATERIAL, shaded: bool = True) -> bpy.types.Mat
     Emission strength follows a fixed fake light (normal . LIGHT_DIR, 0..1 mapped to 0.3..1.0) so the
     shape reads in a render without lamps; the colour stays the ramp's."""
     mat = bpy.data.materials.get(name) or bpy.data.materials.new(name)
-    nt = _node_tree(mat)
+    nt = node_tree(mat)
     nt.nodes.clear()
     out = nt.nodes.new("ShaderNodeOutputMaterial")
     out.location = (700, 0)

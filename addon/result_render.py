@@ -22,6 +22,7 @@ import numpy as np
 from mathutils import Euler, Vector
 
 from . import result_import as ri
+from .compat import eevee_engine_id, node_tree
 
 SCENE = "Turntable Scanner Heat Map"
 COLLECTION = "Turntable Scanner Heat Map Render"
@@ -35,7 +36,7 @@ SENSOR_MM = 36.0
 
 def _emission_material(name: str, rgb) -> bpy.types.Material:
     mat = bpy.data.materials.get(name) or bpy.data.materials.new(name)
-    nt = ri._node_tree(mat)
+    nt = node_tree(mat)
     nt.nodes.clear()
     out = nt.nodes.new("ShaderNodeOutputMaterial")
     em = nt.nodes.new("ShaderNodeEmission")
@@ -49,7 +50,7 @@ def _emission_material(name: str, rgb) -> bpy.types.Material:
 def _world(name: str) -> bpy.types.World:
     w = bpy.data.worlds.get(name) or bpy.data.worlds.new(name)
     w.color = BACKGROUND
-    nt = ri._node_tree(w)
+    nt = node_tree(w)
     bg = next((n for n in nt.nodes if n.type == "BACKGROUND"), None)
     if bg is None:
         nt.nodes.clear()
@@ -164,7 +165,6 @@ def _fmt_len(value: float, units: str, metres_from_mm: float = float("inf")) -> 
 
 def build_heatmap_scene(result_dir, resolution=(960, 540), samples: int = 8) -> bpy.types.Scene:
     """The scene render_heatmap_png renders (a new one, replacing an older one of the same name)."""
-    from .rig import eevee_engine_id
     remove_heatmap_scene()
     scene = bpy.data.scenes.new(SCENE)
     recon, truth = ri.import_result(scene, result_dir, "side_by_side", collection_name=COLLECTION)

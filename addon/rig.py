@@ -15,21 +15,13 @@ from mathutils import Matrix
 
 from ..core.mesh_io import read_mesh, set_up_axis
 from ..core.rig_geometry import RigGeometry, build_rig, cv_to_blender_camera
+from .compat import eevee_engine_id, node_tree
 
 COLLECTION = "Turntable Scanner Rig"
 TURNTABLE = "Scanner Turntable"
 CAMERA = "Scanner Camera"
 LASER = "Scanner Laser"
 LASER_SHEET = "Scanner Laser Sheet"
-
-
-def eevee_engine_id() -> str:
-    """Eevee's id differs across versions (BLENDER_EEVEE_NEXT in 4.2-4.4, BLENDER_EEVEE in 5.0)."""
-    ids = [e.identifier for e in bpy.types.RenderSettings.bl_rna.properties["engine"].enum_items]
-    for candidate in ("BLENDER_EEVEE_NEXT", "BLENDER_EEVEE"):
-        if candidate in ids:
-            return candidate
-    raise RuntimeError(f"no Eevee render engine in this Blender (engines: {ids})")
 
 
 def mesh_from_trimesh(tri, name: str) -> bpy.types.Mesh:
@@ -106,10 +98,7 @@ def _matte(name: str, albedo: float, color=(1.0, 1.0, 1.0)) -> bpy.types.Materia
     mat = bpy.data.materials.get(name) or bpy.data.materials.new(name)
     rgba = (albedo * color[0], albedo * color[1], albedo * color[2], 1.0)
     mat.diffuse_color = rgba
-    nt = mat.node_tree
-    if nt is None:  # Blender 4.2 makes node trees on request
-        mat.use_nodes = True
-        nt = mat.node_tree
+    nt = node_tree(mat)
     bsdf = next((n for n in nt.nodes if n.type == "BSDF_PRINCIPLED"), None)
     if bsdf is not None:
         bsdf.inputs["Base Color"].default_value = rgba
@@ -243,10 +232,9 @@ def apply_rig(scene, ob: bpy.types.Object, preset: dict) -> RigGeometry:
     scene.world = world
     a = float(rig.get("ambient", 0.02))
     world.color = (a, a, a)
-    if world.node_tree is None:  # Blender 4.x makes world node trees on request
-        world.use_nodes = True
-    if world.node_tree is not None:
-        bg = next((n for n in world.node_tree.nodes if n.type == "BACKGROUND"), None)
+    nt = node_tree(world)
+    if nt is not None:
+        bg = next((n for n in nt.nodes if n.type == "BACKGROUND"), None)
         if bg is not None:
             bg.inputs["Color"].default_value = (a, a, a, 1.0)
             bg.inputs["Strength"].default_value = 1.0

@@ -1,28 +1,34 @@
-"""One scan as the UI runs it: the command line's ScanJob, one frame per tick, with progress, live
-preview, cancel and resume. The modal operator calls tick() from a timer; in background mode (no
-timers) the operator's execute() calls the same tick() in a loop."""
+"""One scan as the UI runs it: the command line's ObjectScan (every pose of the object), one frame
+per tick, with progress, live preview, cancel and resume. The modal operator calls tick() from a
+timer; in background mode (no timers) the operator's execute() calls the same tick() in a loop.
+After the last frame: registration and merge (several poses), mesh, report, and the result
+imported beside the ground truth with its heat map."""
 
 from __future__ import annotations
 
 import time
 from pathlib import Path
 
-from .capture import ScanJob
+from .capture import ObjectScan
 from .live_preview import update_preview
+
+REUSED_TICK_S = 0.2  # frames found on disk (Resume) are read in batches of about this long per tick
 
 
 class ScanSession:
-    def __init__(self, scene, ob, out_dir, preset: dict, resume: bool = False, live_preview: bool = True):
+    def __init__(self, scene, ob, out_dir, preset: dict, resume: bool = False, live_preview: bool = True,
+                 import_result: bool = True):
         self.scene, self.settings = scene, scene.turntable_scanner
-        self.job = ScanJob(scene, ob, out_dir, preset, resume=resume)
+        self.job = ObjectScan(scene, ob, out_dir, preset, resume=resume)
         self.live_preview = live_preview
+        self.import_result = import_result
         self.started = time.perf_counter()
         self.cancelled = False
         self.preview_points = 0
-        tt = self.job.scan.turntable
+        tt = self.job.job.scan.turntable
         self._point_radius = 0.004 * max(2 * tt.radius, tt.height)
         self.settings.scan_running = True
-        self._show(f"Frame 0/{self.total}")
+        self._show(self.status(0))
 
     @property
     def total(self) -> int:
@@ -42,17 +48,24 @@ class ScanSession:
     def status(self, points: int) -> str:
         eta = self.eta_s()
         eta_text = "" if eta is None else f", ETA {int(eta) // 60}:{int(eta) % 60:02d}"
-        return f"Frame {self.index}/{self.total}{eta_text}, {points} points"
+        j = self.job
+        pose = f"Pose {j.pose + 1}/{j.n_poses}, " if j.n_poses > 1 else ""
+        return f"{pose}Frame {j.job.index}/{j.job.total}{eta_text}, {points} points"
 
     def _show(self, text: str) -> None:
         self.settings.scan_progress = self.index / max(1, self.total)
         self.settings.scan_status = text
 
     def tick(self) -> bool:
-        """Render (or reuse) one frame, feed it to the cloud, update the preview and the progress.
-        False once every frame is done."""
-        more = self.job.step()
-        pts = self.job.builder.cloud().points
+        """Render one frame (frames on disk: read them, for up to REUSED_TICK_S), feed them to the
+        current pose's cloud, update the preview and the progress. False once every pose is done."""
+        t0 = time.perf_counter()
+        while True:
+            reused = self.job.reused
+            more = self.job.step()
+            if not more or self.job.reused == reused or time.perf_counter() - t0 > REUSED_TICK_S:
+                break
+        pts = self.job.builder.cloud().points  # the current pose's points, in its own turntable frame
         if self.live_preview:
             update_preview(self.scene, pts, self._point_radius)
             self.preview_points = len(pts)
@@ -60,30 +73,54 @@ class ScanSession:
         return more
 
     def cancel(self) -> None:
-        """Stop: the frames rendered so far stay on disk, and Resume continues from them."""
+        """Stop: the frames rendered so far stay on disk, the object goes back where it was, and
+        Resume continues from them."""
         self.cancelled = True
+        self.job.cancel()
         self.settings.scan_running = False
-        self._show(f"Cancelled at frame {self.index}/{self.total}: {self.index} frames kept, Resume continues")
+        j = self.job
+        where = f"pose {j.pose + 1}/{j.n_poses}, " if j.n_poses > 1 else ""
+        self._show(f"Cancelled at {where}frame {j.job.index}/{j.job.total}: {self.index} frames kept, "
+                   "Resume continues")
 
     def finish(self) -> dict:
-        """Reconstruct and measure (after the last frame); the report, also shown in the Results panel."""
-        self._show("Reconstructing...")
+        """Reconstruct (registering and merging the poses) and measure, after the last frame; the
+        report, also shown in the Results panel; the result imported with its heat map."""
+        self._show("Registering and merging the poses..." if self.job.n_poses > 1 else "Reconstructing...")
         try:
             report = self.job.reconstruct()
         finally:
             self.settings.scan_running = False
-        show_report(self.settings, report, self.job.out_dir)
-        self._show(f"Done: {self.total} frames, {report['points'].get('after_cluster_filter', '?')} points")
+        out = self.job.out_dir
+        show_report(self.settings, report, out)
+        if self.live_preview and self.job.n_poses > 1:  # the merged, registered cloud, in the first pose's frame
+            from ..core.mesh_io import read_cloud
+            update_preview(self.scene, read_cloud(out / report["outputs"]["cloud"])[0], self._point_radius)
+        if self.import_result and report.get("accuracy") and (out / "truth.ply").exists():
+            from .result_import import import_result
+            import_result(self.scene, out, self.settings.result_layout)
+        self._show(f"Done: {self.job.n_poses} pose(s), {self.total} frames, "
+                   f"{(report.get('points') or {}).get('merged', (report.get('points') or {}).get('after_cluster_filter', '?'))} points")
         return report
 
 
 def show_report(settings, report: dict, out_dir=None) -> None:
-    """The Results panel's numbers from a report (None where there is no ground truth)."""
+    """The Results panel's numbers from a report (None where there is no ground truth), and the
+    per-pose registration table of a multi-pose result."""
     acc = report.get("accuracy") or {}
     settings.forward_pct = acc.get("forward_pct", -1.0)
     settings.backward_pct = acc.get("backward_pct", -1.0)
     settings.total_pct = acc.get("total_pct", -1.0)
     settings.max_forward_pct_L = (acc.get("forward") or {}).get("max_pct_L", -1.0) or -1.0
     settings.fscore_pct = acc.get("fscore_0_5pct", -1.0) if acc.get("fscore_0_5pct") is not None else -1.0
+    settings.registration_poses.clear()
+    for p in (report.get("registration") or {}).get("poses", []):
+        row = settings.registration_poses.add()
+        row.scan = str(p.get("scan", ""))
+        row.status = str(p.get("status", ""))
+        row.fitness = float(p.get("fitness") or 0.0)
+        row.rmse_pct_L = float(p.get("rmse_pct_L") or 0.0)
+        row.rotation_error_deg = float(p["rotation_error_deg"]) if p.get("rotation_error_deg") is not None else -1.0
+        row.message = str(p.get("message") or "")
     if out_dir is not None:
         settings.last_report = str(Path(out_dir) / "report.html")

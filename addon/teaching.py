@@ -23,6 +23,7 @@ from ..core.scan_format import load_scan
 from ..core.teaching import FrameStages, frame_stages
 from ..core.triangulate import pixel_rays
 from . import rig as rigmod
+from .compat import node_tree
 from .live_preview import point_object
 
 COLLECTION = "Turntable Scanner Teaching"
@@ -59,9 +60,7 @@ def _image(name: str, rgb: np.ndarray, stages: FrameStages) -> bpy.types.Image:
 
 def _plane_material(img) -> bpy.types.Material:
     mat = bpy.data.materials.get(PLANE) or bpy.data.materials.new(PLANE)
-    if mat.node_tree is None:
-        mat.use_nodes = True
-    nt = mat.node_tree
+    nt = node_tree(mat)
     nt.nodes.clear()
     tex = nt.nodes.new("ShaderNodeTexImage")
     tex.image = img

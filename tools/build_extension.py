@@ -1,17 +1,21 @@
 #!/usr/bin/env python3
-"""Build installable Blender extension zips of Turntable Scanner, one per platform.
+"""Build installable Blender extension zips of Turntable Scanner, one per Blender generation and platform.
 
-    python tools/build_extension.py --platforms linux-x64 windows-x64 --out dist
+    python tools/build_extension.py --platforms linux-x64 windows-x64 --blender 4.2 5.1 --out dist
 
-For each platform this downloads (with pip, binary wheels only, CPython 3.11) the packages the
-extension needs inside Blender, leaves out the ones Blender already bundles (numpy, requests, ...),
+A Blender generation is the Blender versions that embed one CPython: 4.2 LTS to 5.0 embed 3.11,
+5.1 and newer (5.2 LTS) embed 3.13. Compiled wheels are built for one CPython, so each generation
+gets its own zip (`turntable_scanner-VERSION-blender4.2-5.0-PLATFORM.zip`,
+`turntable_scanner-VERSION-blender5.1plus-PLATFORM.zip`) with its own `blender_version_min`/`max`.
+For each generation and platform this downloads (with pip, binary wheels only, for that CPython,
+pinned by that generation's requirements file) the packages the extension needs inside Blender, leaves out the ones Blender already bundles (numpy, requests, ...),
 stages a copy of the extension source with its wheels in build/extension/<platform>/, writes the
 `platforms` and `wheels` lists into the staged manifest and builds with Blender's own extension
 tool (blender_ext.py, which ships inside the bpy wheel): `validate` on the source manifest before
 any download, then `validate` and `build --split-platforms` on the staged copy, then `validate` on
 the zip.
 
-Downloads are cached in --wheel-cache (default build/wheels/<platform>/); a later run with the same
+Downloads are cached in --wheel-cache (default build/wheels/<platform>-cp<python>/); a later run with the same
 requirements, constraints and pip tags reuses the cached resolution without touching the network.
 
 Plain Python: it does not import bpy (it only locates the bpy package on disk).
@@ -26,7 +30,6 @@ import hashlib
 import importlib.util
 import json
 import os
-import platform as host_platform
 import re
 import shutil
 import subprocess
@@ -47,8 +50,28 @@ SOURCE_REQUIRED = ["__init__.py", MANIFEST, "addon", "core", "operators", "prese
 # What the extension imports inside Blender (see core/ and addon/). numpy comes with Blender.
 RUNTIME_REQUIREMENTS = ["scipy", "scikit-image", "tifffile", "imageio", "matplotlib", "pyvista"]
 
-PYTHON_VERSION = "3.11"  # Blender 4.2 to 5.0 embed CPython 3.11.
-PYTHON_FULL_VERSION = host_platform.python_version() if sys.version_info[:2] == (3, 11) else "3.11.9"
+
+# Blender generation -> the CPython it embeds, the Blender versions of its zip (max is exclusive) and
+# the pins used as constraints for its wheels.
+GENERATIONS: dict[str, dict] = {
+    "4.2": {"label": "4.2-5.0", "python": "3.11", "python_full": "3.11.9", "min": "4.2.0", "max": "5.1.0",
+            "requirements": "requirements-compat.txt"},
+    "5.1": {"label": "5.1plus", "python": "3.13", "python_full": "3.13.9", "min": "5.1.0", "max": None,
+            "requirements": "requirements.txt"},
+}
+
+
+def generation_of_python(version: tuple[int, int]) -> str:
+    """The generation whose Blender embeds this CPython (e.g. the bpy module of this venv)."""
+    for gen, g in GENERATIONS.items():
+        if tuple(int(x) for x in g["python"].split(".")) == tuple(version[:2]):
+            return gen
+    raise BuildError(f"no Blender generation embeds Python {version[0]}.{version[1]}; known: "
+                     + ", ".join(f"{g['label']} (Python {g['python']})" for g in GENERATIONS.values()))
+
+
+def zip_name(ext_id: str, version: str, gen: str, plat: str) -> str:
+    return f"{ext_id}-{version}-blender{GENERATIONS[gen]['label']}-{plat.replace('-', '_')}.zip"
 
 # Blender's bundled Python packages (Blender 4.2 - 5.0): a wheel of any of these in an extension is
 # at best dead weight and at worst shadows Blender's own copy (extension wheels come first on
@@ -118,13 +141,14 @@ def canon(name: str) -> str:
     return re.sub(r"[-_.]+", "-", name).lower()
 
 
-def marker_env(plat: str, extra: str = "") -> dict[str, str]:
+def marker_env(plat: str, gen: str, extra: str = "") -> dict[str, str]:
+    g = GENERATIONS[gen]
     env = {
         "implementation_name": "cpython",
-        "implementation_version": PYTHON_FULL_VERSION,
+        "implementation_version": g["python_full"],
         "platform_python_implementation": "CPython",
-        "python_version": PYTHON_VERSION,
-        "python_full_version": PYTHON_FULL_VERSION,
+        "python_version": g["python"],
+        "python_full_version": g["python_full"],
         "platform_release": "",
         "platform_version": "",
         "extra": extra,
@@ -133,8 +157,8 @@ def marker_env(plat: str, extra: str = "") -> dict[str, str]:
     return env
 
 
-def marker_true(req: "Requirement", plat: str, extra: str = "") -> bool:
-    return req.marker is None or req.marker.evaluate(marker_env(plat, extra))
+def marker_true(req: "Requirement", plat: str, gen: str, extra: str = "") -> bool:
+    return req.marker is None or req.marker.evaluate(marker_env(plat, gen, extra))
 
 
 def wheel_name_version(filename: str) -> tuple[str, str]:
@@ -228,7 +252,7 @@ def run_blender_tool(tool: Path, args: list[str], what: str) -> str:
 # ----------------------------------------------------------------------------------------------
 # Wheels
 
-def constraints_for(plat: str, requirements_file: Path, dest: Path) -> Path:
+def constraints_for(plat: str, gen: str, requirements_file: Path, dest: Path) -> Path:
     """requirements.txt with the lines whose markers hold on `plat`, markers removed.
 
     pip evaluates markers against the machine it runs on, not the --platform target, so a
@@ -244,7 +268,7 @@ def constraints_for(plat: str, requirements_file: Path, dest: Path) -> Path:
             req = Requirement(line)
         except Exception as exc:
             raise BuildError(f"{requirements_file}: cannot parse {line!r}: {exc}") from None
-        if canon(req.name) == "bpy" or not marker_true(req, plat):
+        if canon(req.name) == "bpy" or not marker_true(req, plat, gen):
             continue
         req.marker = None
         lines.append(str(req))
@@ -253,11 +277,12 @@ def constraints_for(plat: str, requirements_file: Path, dest: Path) -> Path:
     return path
 
 
-def pip_download(plat: str, reqs: list[str], constraints: Path, dest: Path) -> set[str]:
+def pip_download(plat: str, gen: str, reqs: list[str], constraints: Path, dest: Path) -> set[str]:
     """Run pip download; return the file names pip used (saved now or already in dest)."""
+    py = GENERATIONS[gen]["python"]
     cmd = [sys.executable, "-m", "pip", "download", "--only-binary=:all:", "--progress-bar", "off",
-           "--disable-pip-version-check", "--python-version", PYTHON_VERSION, "--implementation", "cp",
-           "--abi", f"cp{PYTHON_VERSION.replace('.', '')}"]
+           "--disable-pip-version-check", "--python-version", py, "--implementation", "cp",
+           "--abi", f"cp{py.replace('.', '')}"]
     for tag in PLATFORMS[plat]["pip_platforms"]:
         cmd += ["--platform", tag]
     cmd += ["-c", str(constraints), "--dest", str(dest), *reqs]
@@ -286,7 +311,7 @@ def pip_download(plat: str, reqs: list[str], constraints: Path, dest: Path) -> s
         culprits = sorted(set(culprits))
         raise BuildError(
             f"pip download failed for platform {plat} (pip tags {' '.join(PLATFORMS[plat]['pip_platforms'])}, "
-            f"CPython {PYTHON_VERSION}, binary wheels only)"
+            f"CPython {py}, binary wheels only)"
             + (f"; no wheel for: {', '.join(culprits)}" if culprits else "") + ":\n  "
             + "\n  ".join(detail)
             + f"\nconstraints used: {constraints} (requirements.txt filtered for {plat})")
@@ -298,7 +323,7 @@ def pip_download(plat: str, reqs: list[str], constraints: Path, dest: Path) -> s
     return used
 
 
-def closure(plat: str, top: list[str], wheels: dict[str, Path], skip: set[str]) -> tuple[set[str], set[str]]:
+def closure(plat: str, gen: str, top: list[str], wheels: dict[str, Path], skip: set[str]) -> tuple[set[str], set[str]]:
     """Projects needed on `plat` from `top`, evaluating markers for `plat` (not for this machine).
 
     Returns (needed project names present in `wheels`, needed names missing from `wheels`)."""
@@ -307,7 +332,7 @@ def closure(plat: str, top: list[str], wheels: dict[str, Path], skip: set[str]) 
     todo = [(Requirement(r), "") for r in top]
     while todo:
         req, from_extra = todo.pop()
-        if not marker_true(req, plat, from_extra):
+        if not marker_true(req, plat, gen, from_extra):
             continue
         name = canon(req.name)
         if name in skip:
@@ -326,7 +351,7 @@ def closure(plat: str, top: list[str], wheels: dict[str, Path], skip: set[str]) 
                 dep = Requirement(line)
                 # Plain dependencies when extra == ""; those of `extra` otherwise.
                 if dep.marker is not None and "extra" in str(dep.marker):
-                    if extra and dep.marker.evaluate(marker_env(plat, extra)):
+                    if extra and dep.marker.evaluate(marker_env(plat, gen, extra)):
                         todo.append((dep, extra))
                     continue
                 if not extra:
@@ -334,14 +359,15 @@ def closure(plat: str, top: list[str], wheels: dict[str, Path], skip: set[str]) 
     return needed, missing
 
 
-def wheels_for_platform(plat: str, cache_root: Path, requirements_file: Path, skip: set[str]) -> list[Path]:
-    dest = (cache_root / plat).resolve()
+def wheels_for_platform(plat: str, gen: str, cache_root: Path, requirements_file: Path, skip: set[str]) -> list[Path]:
+    py = GENERATIONS[gen]["python"]
+    dest = (cache_root / f"{plat}-cp{py.replace('.', '')}").resolve()
     dest.mkdir(parents=True, exist_ok=True)
-    constraints = constraints_for(plat, requirements_file, dest)
+    constraints = constraints_for(plat, gen, requirements_file, dest)
     top = [*RUNTIME_REQUIREMENTS, PLATFORMS[plat]["open3d"]]
     key = hashlib.sha256(json.dumps({
         "top": top, "constraints": constraints.read_text(), "tags": PLATFORMS[plat]["pip_platforms"],
-        "python": PYTHON_VERSION, "skip": sorted(skip), "version": 2}).encode()).hexdigest()
+        "python": py, "skip": sorted(skip), "version": 2}).encode()).hexdigest()
     stamp = dest / "resolved.json"
     if stamp.exists():
         try:
@@ -355,14 +381,14 @@ def wheels_for_platform(plat: str, cache_root: Path, requirements_file: Path, sk
 
     extra: list[str] = []
     for _ in range(6):
-        used = pip_download(plat, top + extra, constraints, dest)
+        used = pip_download(plat, gen, top + extra, constraints, dest)
         wheels: dict[str, Path] = {}
         for fname in sorted(used):
             name, _version = wheel_name_version(fname)
             if name in wheels:
                 raise BuildError(f"{plat}: pip used two wheels of {name}: {wheels[name].name} and {fname}")
             wheels[name] = dest / fname
-        needed, missing = closure(plat, top, wheels, skip)
+        needed, missing = closure(plat, gen, top, wheels, skip)
         # pip judged markers for this machine: add what the target needs and pip left out.
         new = sorted(set(missing) - set(extra))
         if not new:
@@ -404,13 +430,14 @@ def check_source() -> None:
             raise BuildError(f"{ROOT / item} is missing; the extension needs it")
 
 
-def stage(plat: str, wheels: list[Path], blender_ext_mod, stage_root: Path = STAGE) -> Path:
-    """<stage_root>/<plat>/: the extension source, wheels/ and a manifest naming both.
+def stage(plat: str, gen: str, wheels: list[Path], blender_ext_mod, stage_root: Path = STAGE) -> Path:
+    """<stage_root>/<plat>-blender<generation>/: the extension source, wheels/ and a manifest naming
+    both, with the generation's Blender versions.
 
-    One staged copy per platform: the platforms do not need the same pure-Python wheels
+    One staged copy per generation and platform: the platforms do not need the same pure-Python wheels
     (open3d 0.19 needs addict, pandas, ... that open3d-cpu 0.20 does not), and a wheel tagged
     `any` goes into every zip that `build --split-platforms` makes from one source."""
-    dest = stage_root / plat
+    dest = stage_root / f"{plat}-blender{GENERATIONS[gen]['label']}"
     if dest.exists():
         shutil.rmtree(dest)
     dest.mkdir(parents=True)
@@ -443,12 +470,19 @@ def stage(plat: str, wheels: list[Path], blender_ext_mod, stage_root: Path = STA
         "\n# Added by tools/build_extension.py (staged copy only).\n"
         f"platforms = [{_toml_str(plat)}]\n"
         "wheels = [\n" + "".join(f"  {_toml_str('./wheels/' + n)},\n" for n in sorted(names)) + "]\n\n")
+    g = GENERATIONS[gen]
+    text = re.sub(r"^blender_version_(min|max)\s*=.*\n", "", text, flags=re.M)
+    generated += f"blender_version_min = {_toml_str(g['min'])}\n"
+    if g["max"]:
+        generated += (f"# Exclusive: the wheels are for CPython {g['python']}; Blender {g['max'][:3]} embeds another.\n"
+                      f"blender_version_max = {_toml_str(g['max'])}\n")
     m = re.search(r"^\s*\[", text, flags=re.M)
-    text = text[:m.start()] + generated + text[m.start():] if m else text + "\n" + generated
+    text = text[:m.start()] + generated + "\n" + text[m.start():] if m else text + "\n" + generated
     (dest / MANIFEST).write_text(text)
     staged = tomllib.loads(text)
-    if staged.get("platforms") != [plat] or len(staged.get("wheels", ())) != len(names):
-        raise BuildError(f"{dest / MANIFEST}: could not add platforms/wheels as top-level keys")
+    if (staged.get("platforms") != [plat] or len(staged.get("wheels", ())) != len(names)
+            or staged.get("blender_version_min") != g["min"] or staged.get("blender_version_max") != g["max"]):
+        raise BuildError(f"{dest / MANIFEST}: could not add platforms/wheels/Blender versions as top-level keys")
     return dest
 
 
@@ -495,14 +529,20 @@ def main(argv=None) -> int:
     ap.add_argument("--platforms", nargs="+", default=["linux-x64"], metavar="PLATFORM",
                     help=f"Blender platforms to build for: {', '.join(PLATFORMS)} (default linux-x64); "
                          "comma-separated also works")
+    ap.add_argument("--blender", nargs="+", default=list(GENERATIONS), metavar="GENERATION",
+                    help="Blender generations to build for: " + ", ".join(
+                        f"{k} (Blender {g['label']}, Python {g['python']})" for k, g in GENERATIONS.items())
+                    + " (default all); `this` = the generation of this Python's bpy")
     ap.add_argument("--out", default="dist", help="directory for the zips (default dist)")
     ap.add_argument("--wheel-cache", default=None,
                     help="download cache, one folder per platform (default build/wheels of the repository)")
     ap.add_argument("--stage-dir", default=None,
                     help="where the staged copies go, one folder per platform (default build/extension of "
                          "the repository)")
-    ap.add_argument("--requirements", default=str(ROOT / "requirements.txt"),
-                    help="pins used as pip constraints (default requirements.txt)")
+    ap.add_argument("--requirements", default=None,
+                    help="pins used as pip constraints for every generation built (default: each "
+                         "generation's own: " + ", ".join(f"{g['requirements']} for {g['label']}"
+                                                          for g in GENERATIONS.values()) + ")")
     ap.add_argument("--blender-ext", default=None,
                     help="path of Blender's blender_ext.py (default: the one inside the installed bpy)")
     args = ap.parse_args(argv)
@@ -514,14 +554,21 @@ def main(argv=None) -> int:
                 ap.error(f"unknown platform {q!r}; choose from {', '.join(PLATFORMS)}")
             if q not in platforms:
                 platforms.append(q)
+    gens: list[str] = []
+    for g in args.blender:
+        for q in g.replace(",", " ").split():
+            q = generation_of_python(sys.version_info) if q == "this" else q
+            if q not in GENERATIONS:
+                ap.error(f"unknown Blender generation {q!r}; choose from {', '.join(GENERATIONS)} or this")
+            if q not in gens:
+                gens.append(q)
     # Paths given on the command line are relative to the current directory.
     out = Path(args.out).resolve()
     cache = Path(args.wheel_cache).resolve() if args.wheel_cache else ROOT / "build" / "wheels"
     stage_root = Path(args.stage_dir).resolve() if args.stage_dir else STAGE
-    requirements = Path(args.requirements).resolve()
-    for plat in platforms:
-        if ROOT == stage_root / plat or ROOT.is_relative_to(stage_root / plat):
-            ap.error(f"--stage-dir {stage_root}: the staged copy {stage_root / plat} would replace the source")
+    requirements = {g: Path(args.requirements or ROOT / GENERATIONS[g]["requirements"]).resolve() for g in gens}
+    if ROOT == stage_root or ROOT.is_relative_to(stage_root):
+        ap.error(f"--stage-dir {stage_root}: the staged copies would replace the source")
 
     t0 = time.perf_counter()
     try:
@@ -530,34 +577,44 @@ def main(argv=None) -> int:
         tag_args = ["--valid-tags", str(tags) if tags else ""]
         # The source manifest first: a manifest mistake should not wait for downloads.
         log(run_blender_tool(tool, ["validate", str(ROOT), *tag_args], f"validate {ROOT / MANIFEST}"))
-        if not requirements.is_file():
-            raise BuildError(f"{requirements}: not found (the pins used as pip constraints)")
+        for r in requirements.values():
+            if not r.is_file():
+                raise BuildError(f"{r}: not found (the pins used as pip constraints)")
         skip = bundled_with_blender()
         log(f"left out of every zip (Blender ships them): {', '.join(sorted(skip))}")
 
         check_source()
-        wheels = {plat: wheels_for_platform(plat, cache, requirements, skip) for plat in platforms}
+        targets = [(gen, plat) for gen in gens for plat in platforms]
+        wheels = {t: wheels_for_platform(t[1], t[0], cache, requirements[t[0]], skip) for t in targets}
         mod = load_blender_ext(tool)
         out.mkdir(parents=True, exist_ok=True)
         zips = []
-        for plat in platforms:
-            staged = stage(plat, wheels[plat], mod, stage_root)
-            log(f"{plat}: staged {staged} with {len(wheels[plat])} wheels")
-            log(run_blender_tool(tool, ["validate", str(staged), *tag_args], f"{plat}: validate the staged copy"))
+        for gen, plat in targets:
+            what = f"{plat}, Blender {GENERATIONS[gen]['label']}"
+            staged = stage(plat, gen, wheels[gen, plat], mod, stage_root)
+            log(f"{what}: staged {staged} with {len(wheels[gen, plat])} wheels")
+            log(run_blender_tool(tool, ["validate", str(staged), *tag_args], f"{what}: validate the staged copy"))
+            built = staged.with_name(staged.name + ".out")
+            shutil.rmtree(built, ignore_errors=True)
             log(run_blender_tool(tool, ["build", "--split-platforms", "--source-dir", str(staged),
-                                        "--output-dir", str(out), *tag_args], f"{plat}: build"))
+                                        "--output-dir", str(built), *tag_args], f"{what}: build"))
             manifest = tomllib.loads((staged / MANIFEST).read_text())
-            z = out / f"{manifest['id']}-{manifest['version']}-{plat.replace('-', '_')}.zip"
-            if not z.is_file():
-                raise BuildError(f"{plat}: Blender's tool reported success but {z} is missing")
-            run_blender_tool(tool, ["validate", str(z), *tag_args], f"{plat}: validate {z.name}")
-            zips.append((plat, z))
+            made = built / f"{manifest['id']}-{manifest['version']}-{plat.replace('-', '_')}.zip"
+            if not made.is_file():
+                raise BuildError(f"{what}: Blender's tool reported success but {made} is missing")
+            z = out / zip_name(manifest["id"], manifest["version"], gen, plat)
+            os.replace(made, z)
+            shutil.rmtree(built, ignore_errors=True)
+            run_blender_tool(tool, ["validate", str(z), *tag_args], f"{what}: validate {z.name}")
+            zips.append((gen, plat, z))
         print()
-        for plat, z in zips:
+        for gen, plat, z in zips:
             with zipfile.ZipFile(z) as zf:
                 n_wheels = sum(1 for n in zf.namelist() if n.startswith("wheels/") and n.endswith(".whl"))
-            note = min_os(plat, wheels[plat])
-            print(f"{z}  {human(z.stat().st_size)}  ({z.stat().st_size} bytes, {n_wheels} wheels"
+            g = GENERATIONS[gen]
+            note = min_os(plat, wheels[gen, plat])
+            print(f"{z}  {human(z.stat().st_size)}  (Blender {g['min']} to "
+                  + (f"below {g['max']}" if g["max"] else "newer") + f", CPython {g['python']}, {n_wheels} wheels"
                   + (f"; {note}" if note else "") + ")")
         log(f"done in {time.perf_counter() - t0:.1f} s")
     except BuildError as exc:

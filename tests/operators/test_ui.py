@@ -201,3 +201,53 @@ def test_reconstruct_and_evaluate_operators_match_the_command_line_functions(reg
     direct = evaluate(read_mesh(tmp_path / "b/truth.ply"), read_mesh(tmp_path / "b/mesh.ply"))
     assert json.loads((tmp_path / "acc.json").read_text()) == json.loads(json.dumps(direct))
     assert s.backward_pct == pytest.approx(direct["backward_pct"])
+
+
+def test_two_pose_scan_from_the_panel_cancelled_in_its_second_pose_resumes_to_the_uninterrupted_result(
+        registered, tmp_path, suzanne):
+    """Poses 2 in the Scan panel runs the command line's multi-pose scan (ObjectScan); Esc in the
+    second pose keeps its frames and puts the object back; Resume continues at pose 2, frame 3."""
+    from turntable_scanner.addon import result_import as ri
+    from turntable_scanner.addon.live_preview import PREVIEW
+    from turntable_scanner.addon.scan_session import ScanSession
+    suzanne()
+    s = _tiny(tmp_path / "whole", frames=8)
+    s.poses = "2"
+    assert bpy.ops.scanner.scan() == {"FINISHED"}
+    whole = json.loads((tmp_path / "whole/report.json").read_text())
+    assert [p["scan"] for p in whole["registration"]["poses"]] == ["scan_00", "scan_01"]
+    assert whole["scans"][1]["pose"]["label"] == "x180"  # placed as `scan --poses 2` places it
+    assert [r.scan for r in s.registration_poses] == ["scan_00", "scan_01"]  # the Results panel's table
+    assert s.registration_poses[0].status == "reference" and s.registration_poses[1].status
+    recon, truth = ri.result_objects()  # imported with its heat map
+    assert ri.ATTR_ERROR in recon.data.attributes and recon.data.materials[0].name == ri.MATERIAL
+
+    ob = suzanne()
+    before = np.array(ob.matrix_world)
+    s = _tiny(tmp_path / "cut", frames=8)
+    s.poses = "2"
+    session = ScanSession(bpy.context.scene, ob, tmp_path / "cut", s.preset_dict(), live_preview=True)
+    assert session.total == 16
+    for _ in range(8 + 3):
+        assert session.tick()
+    assert s.scan_status.startswith("Pose 2/2, Frame 3/8, ETA")
+    assert s.scan_progress == pytest.approx(11 / 16)
+    assert len(bpy.data.objects[PREVIEW].data.vertices) == len(session.job.builder.cloud()) > 0  # pose 2's points
+    assert not np.allclose(np.array(ob.matrix_world), before)  # upside down for pose 2
+    session.cancel()
+    assert np.allclose(np.array(ob.matrix_world), before)  # Esc puts the object back
+    assert "pose 2/2, frame 3/8" in s.scan_status and "Resume continues" in s.scan_status
+    assert len(list((tmp_path / "cut/scan_00/frames").glob("*.tif"))) == 8
+    assert len(list((tmp_path / "cut/scan_01/frames").glob("*.tif"))) == 3
+    assert not (tmp_path / "cut/report.json").exists()
+
+    suzanne()
+    s = _tiny(tmp_path / "cut", frames=8)
+    s.poses = "2"
+    assert bpy.ops.scanner.scan(resume=True) == {"FINISHED"}
+    resumed = json.loads((tmp_path / "cut/report.json").read_text())
+    assert [(p["frames_rendered"], p["frames_reused"]) for p in resumed["capture"]["poses"]] == [(0, 8), (5, 3)]
+    assert resumed["registration"]["poses"] == whole["registration"]["poses"]
+    assert resumed["points"] == whole["points"] and resumed["accuracy"] == whole["accuracy"]
+    for name in ("cloud.ply", "mesh.ply"):
+        assert (tmp_path / "cut" / name).read_bytes() == (tmp_path / "whole" / name).read_bytes()
