@@ -1,12 +1,19 @@
 # Turntable Scanner. `make demo` and `make test` are the two commands a new user needs.
+# .venv: Python 3.13 with bpy 5.2.3 (Blender 5.2 LTS); .venv-compat: Python 3.11 with bpy 5.0.1
+# (the Blender 4.2 LTS-5.0 generation), for `make test-compat`.
 VENV := .venv
 BIN := $(VENV)/bin
+COMPAT_BIN := .venv-compat/bin
 PLATFORMS ?= linux-x64
+BLENDERS ?= 4.2 5.1
 
-.PHONY: setup demo test extension compare meshers poses bench clean
+.PHONY: setup setup-compat demo test test-compat extension compare meshers poses bench clean
 
 setup:
 	@bash tools/setup.sh
+
+setup-compat:
+	@bash tools/setup.sh compat
 
 demo: setup
 	rm -rf out/demo
@@ -16,8 +23,21 @@ test: setup
 	@$(BIN)/python -m pytest; rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests" >&2; exit 1; fi; exit $$rc
 
+# Blender 4.2 LTS-5.0 (Python 3.11, bpy 5.0.1): the extension zip of that generation built, installed
+# in a sandbox and used (Create Rig, two-pose Scan, Import Result), and a smoke subset of the suite.
+COMPAT_TESTS := tests/core/test_core_without_bpy.py tests/addon/test_extension_install.py \
+	tests/addon/test_cli.py::test_poses_flag_scans_registers_and_reports_each_pose \
+	tests/addon/test_capture.py::test_eevee_scan_end_to_end_and_resume \
+	tests/operators/test_scan_operators.py tests/operators/test_ui.py::test_every_panel_draws \
+	tests/operators/test_ui.py::test_two_pose_scan_from_the_panel_cancelled_in_its_second_pose_resumes_to_the_uninterrupted_result
+
+test-compat: setup-compat
+	@$(COMPAT_BIN)/python -c "import bpy, sys; print('make test-compat: Python', sys.version.split()[0], '- bpy', bpy.app.version_string)"
+	$(COMPAT_BIN)/python -m pytest $(COMPAT_TESTS)
+
+# One zip per Blender generation (BLENDERS: 4.2 = Blender 4.2-5.0, 5.1 = Blender 5.1 and newer) and platform.
 extension: setup
-	$(BIN)/python tools/build_extension.py --platforms $(PLATFORMS) --out dist
+	$(BIN)/python tools/build_extension.py --platforms $(PLATFORMS) --blender $(BLENDERS) --out dist
 
 clean:
 	rm -rf out dist build .pytest_cache

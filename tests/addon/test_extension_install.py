@@ -1,14 +1,16 @@
 """The extension zip that `make extension` builds installs into Blender and scans.
 
-1. tools/build_extension.py builds the linux-x64 zip (with Blender's own tool) into tmp_path;
-   downloads are cached in build/wheels, so only the first run on a machine goes to PyPI.
+1. tools/build_extension.py builds the linux-x64 zip of this Python's Blender generation (CPython
+   3.13: Blender 5.1 and newer; 3.11: Blender 4.2-5.0, `make test-compat`) with Blender's own tool
+   into tmp_path; downloads are cached in build/wheels, so only the first run on a machine goes to PyPI.
 2. A fresh Python (so nothing this test process imported or registered interferes), with
    BLENDER_USER_RESOURCES pointing at a sandbox, installs the zip with
    `extensions.package_install_files` into the `user_default` repository, enabled on install, and
    saves the preferences.
 3. Another fresh Python on the same sandbox starts Blender again (so the extension's wheels are on
    sys.path before the venv's site-packages, as after a restart of Blender), loads the preferences,
-   and runs a 4-frame Cycles scan of an ico sphere through `scanner.scan`.
+   and runs Create Rig, a two-pose 4-frame Cycles scan of an ico sphere through `scanner.scan` and
+   Import Result (the error attribute and the heat-map material).
 
 Both children write what they saw to a JSON file; the assertions are here.
 """
@@ -31,6 +33,7 @@ ROOT = Path(__file__).resolve().parents[2]
 EXT_ID = "turntable_scanner"
 MODULE = f"bl_ext.user_default.{EXT_ID}"
 PLATFORM = "linux-x64"
+MANIFEST_IN_ZIP = "blender_manifest.toml"
 
 pytestmark = [
     pytest.mark.render,
@@ -107,11 +110,18 @@ SCAN = COMMON + textwrap.dedent("""
         s.frames = 4
         s.resolution_percent = 10
         s.engine = "cycles"
+        s.poses = "2"
         s.output_dir = sys.argv[3]
+        result["create_rig"] = sorted(bpy.ops.scanner.create_rig())
         t0 = time.perf_counter()
         result["scan"] = sorted(bpy.ops.scanner.scan())
         result["scan_s"] = time.perf_counter() - t0
         result["forward_pct"] = s.forward_pct
+        result["registration_rows"] = [r.scan for r in s.registration_poses]
+        result["import"] = sorted(bpy.ops.scanner.import_result(directory=sys.argv[3]))
+        recon = next(o for o in bpy.data.objects if o.get("scan_role") == "reconstruction")
+        result["recon_attributes"] = sorted(a.name for a in recon.data.attributes)
+        result["recon_materials"] = [m.name for m in recon.data.materials]
         result["imports"] = {n: getattr(sys.modules.get(n), "__file__", None) for n in %(bundled)r}
         result["new_from_venv"] = sorted(set(modules_from(venv_sp)) - before)
         result["repo_package_imported"] = "turntable_scanner" in sys.modules
@@ -147,13 +157,28 @@ def test_zip_installs_enables_and_scans(tmp_path):
     dist = tmp_path / "dist"
     t0 = time.perf_counter()
     proc = subprocess.run([sys.executable, str(ROOT / "tools" / "build_extension.py"), "--platforms", PLATFORM,
-                           "--out", str(dist), "--stage-dir", str(tmp_path / "stage")],
+                           "--blender", "this", "--out", str(dist), "--stage-dir", str(tmp_path / "stage")],
                           cwd=ROOT, capture_output=True, text=True, timeout=1800)
     timings["build"] = time.perf_counter() - t0
     assert proc.returncode == 0, f"build_extension.py failed:\n{proc.stdout[-8000:]}\n{proc.stderr[-8000:]}"
+    sys.path.insert(0, str(ROOT / "tools"))
+    import build_extension
+    sys.path.pop(0)
+    gen = build_extension.generation_of_python(sys.version_info)
+    g = build_extension.GENERATIONS[gen]
     zips = sorted(dist.glob(f"{EXT_ID}-*-{PLATFORM.replace('-', '_')}.zip"))
-    assert len(zips) == 1, f"expected one {PLATFORM} zip in {dist}: {sorted(p.name for p in dist.iterdir())}"
+    assert [z.name for z in zips] == [build_extension.zip_name(EXT_ID, "0.1.0", gen, PLATFORM)], \
+        f"expected one {PLATFORM} zip for Blender {g['label']} in {dist}: {sorted(p.name for p in dist.iterdir())}"
     zip_path = zips[0]
+    import tomllib
+    import zipfile
+    with zipfile.ZipFile(zip_path) as zf:
+        manifest = tomllib.loads(zf.read(f"{MANIFEST_IN_ZIP}").decode())
+        wheels = [n for n in zf.namelist() if n.endswith(".whl")]
+    assert (manifest["blender_version_min"], manifest.get("blender_version_max")) == (g["min"], g["max"])
+    cp = "cp" + g["python"].replace(".", "")
+    compiled = [w for w in wheels if "-cp3" in w and "-abi3-" not in w]
+    assert compiled and all(f"-{cp}-" in w for w in compiled), f"wheels not all for {cp}: {compiled}"
     shutil.rmtree(tmp_path / "stage")
 
     sandbox = tmp_path / "sandbox"
@@ -188,13 +213,17 @@ def test_zip_installs_enables_and_scans(tmp_path):
     assert MODULE in res["addons"], f"{MODULE} not enabled after restart; add-ons: {res['addons']}\n{log}"
     assert res["module_file"] and Path(res["module_file"]).resolve().is_relative_to(installed.resolve()), \
         f"after restart {MODULE} was imported from {res['module_file']}, not from {installed}"
-    assert res["scan"] == ["FINISHED"], log
-    assert (out / "scan_00" / "scan.json").is_file()
-    frames = sorted((out / "scan_00" / "frames").glob("*.tif"))
-    assert len(frames) == 4, f"expected 4 frames, found {[f.name for f in frames]}"
+    assert res["create_rig"] == ["FINISHED"] and res["scan"] == ["FINISHED"], log
+    for pose in ("scan_00", "scan_01"):
+        assert (out / pose / "scan.json").is_file()
+        frames = sorted((out / pose / "frames").glob("*.tif"))
+        assert len(frames) == 4, f"{pose}: expected 4 frames, found {[f.name for f in frames]}"
     assert (out / "mesh.ply").is_file() and (out / "mesh.ply").stat().st_size > 0
     report = json.loads((out / "report.json").read_text())
-    assert report.get("capture", {}).get("frames_rendered") == 4, report.get("capture")
+    assert [p["frames_rendered"] for p in report.get("capture", {}).get("poses", [])] == [4, 4], report.get("capture")
+    assert res["registration_rows"] == ["scan_00", "scan_01"]
+    assert res["import"] == ["FINISHED"] and "scan_error" in res["recon_attributes"]
+    assert res["recon_materials"] == ["Scanner Error Heat Map"], res["recon_materials"]
     # The scan ran on the extension's own wheels, not on the venv's copies of them.
     for name, f in res["imports"].items():
         assert f and Path(f).resolve().is_relative_to(wheels_sp.resolve()), \
