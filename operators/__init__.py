@@ -1,1 +1,9 @@
-"""Thin operators: gather settings, call one function of addon/, report."""
+"""Thin operators: gather settings, call one function of addon/, report. CLASSES: every operator,
+in registration order (the root __init__ registers them)."""
+
+
+def __getattr__(name):
+    if name == "CLASSES":  # imported on request: the operator modules import bpy
+        from . import presets, results, scan, teaching
+        return (*scan.CLASSES, *presets.CLASSES, *teaching.CLASSES, *results.CLASSES)
+    raise AttributeError(name)

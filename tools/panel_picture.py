@@ -14,7 +14,7 @@ from pathlib import Path
 
 import bpy
 
-from turntable_scanner.addon import registration
+import turntable_scanner as extension
 from turntable_scanner.addon.capture import reset_scene
 from turntable_scanner.addon.panel_picture import render_panel_picture
 from turntable_scanner.addon.rig import mesh_object_from_file
@@ -23,7 +23,7 @@ from turntable_scanner.addon.rig import mesh_object_from_file
 def main(argv):
     out = Path(argv[0]) if argv else Path(__file__).resolve().parents[1] / "docs/scanner_panel.png"
     work = Path(argv[1]) if len(argv) > 1 else Path(tempfile.mkdtemp()) / "scan"
-    registration.register()
+    extension.register()
     reset_scene()
     ob = mesh_object_from_file("suzanne")
     bpy.context.view_layer.objects.active = ob

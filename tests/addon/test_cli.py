@@ -60,7 +60,7 @@ def test_raycast_scan_and_reconstruct_from_disk(tmp_path, capsys):
 def test_blender_command_handler_is_the_same_parser(monkeypatch, capsys):
     """`blender --command turntable_scanner ...` calls the handler registered on enable."""
     import bpy
-    from turntable_scanner.addon import registration
+    import turntable_scanner as extension
     captured = {}
 
     def fake_register(name, handler):
@@ -69,14 +69,14 @@ def test_blender_command_handler_is_the_same_parser(monkeypatch, capsys):
 
     monkeypatch.setattr(bpy.utils, "register_cli_command", fake_register, raising=False)
     monkeypatch.setattr(bpy.utils, "unregister_cli_command", lambda handle: None, raising=False)
-    registration.register()
+    extension.register()
     try:
         handler = captured["turntable_scanner"]
         assert handler(["presets"]) == 0
         assert "report-2020" in capsys.readouterr().out
         assert handler(["scan"]) == cli.EXIT_INPUT
     finally:
-        registration.unregister()
+        extension.unregister()
 
 
 def test_real_register_cli_command_accepts_the_handler():

@@ -31,10 +31,10 @@ def empty_scene():
 
 @pytest.fixture
 def registered(empty_scene):
-    from turntable_scanner.addon import registration
-    registration.register()
+    import turntable_scanner as extension
+    extension.register()
     yield bpy.context.scene
-    registration.unregister()
+    extension.unregister()
 
 
 def _float_attr(me, name):
@@ -171,12 +171,13 @@ def test_scan_operators_are_unaffected(registered):
 def test_legend_never_draws_in_background(result_dir, empty_scene, monkeypatch):
     import gpu
 
-    from turntable_scanner.addon import overlay, registration
+    import turntable_scanner as extension
+    from turntable_scanner.addon import overlay
     assert bpy.app.background
     calls = []
     monkeypatch.setattr(gpu.shader, "from_builtin", lambda *a, **k: calls.append(a) or None)
     monkeypatch.setattr(overlay, "_draw", lambda *a, **k: calls.append(a))
-    registration.register()
+    extension.register()
     try:
         ri.import_result(bpy.context, result_dir)
         bpy.context.scene.turntable_scanner.show_legend = True
@@ -189,7 +190,7 @@ def test_legend_never_draws_in_background(result_dir, empty_scene, monkeypatch):
         assert texts[1] == ("1 % L", f"{10 * L:.3g} mm") and texts[2][0] == "2 % L"
         assert len(lay["bar"]) == len(ri.RAMP) - 1 and len(lay["ticks"]) == 5
     finally:
-        registration.unregister()
+        extension.unregister()
     assert not overlay.is_enabled()  # unregister removes the draw handler
 
 

@@ -6,10 +6,10 @@ import pytest
 
 @pytest.fixture
 def registered():
-    from turntable_scanner.addon import registration
-    registration.register()
+    import turntable_scanner as extension
+    extension.register()
     yield
-    registration.unregister()
+    extension.unregister()
 
 
 @pytest.fixture
