@@ -596,6 +596,7 @@ def main(argv=None) -> int:
             log(run_blender_tool(tool, ["validate", str(staged), *tag_args], f"{what}: validate the staged copy"))
             built = staged.with_name(staged.name + ".out")
             shutil.rmtree(built, ignore_errors=True)
+            built.mkdir(parents=True)
             log(run_blender_tool(tool, ["build", "--split-platforms", "--source-dir", str(staged),
                                         "--output-dir", str(built), *tag_args], f"{what}: build"))
             manifest = tomllib.loads((staged / MANIFEST).read_text())
