@@ -4,6 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
+try:  # bpy first: in bpy 5.2 (Python 3.13) bpy fails to load once Open3D is imported (libopenvdb's TBB symbols)
+    import bpy  # noqa: F401
+except ImportError:
+    pass
 import numpy as np
 import pytest
 
