@@ -97,6 +97,23 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--frames", type=int, help="frames per turn (overrides the capture preset)")
     c.add_argument("--resolution", type=int, metavar="PCT", help="resolution percentage (overrides the capture preset)")
 
+    cr = sub.add_parser("compare-renderers",
+                        help="render the same rig at the same angles with Eevee and the analytic renderer and "
+                             "compare them: stripe centres (px), cloud distance (%% of L), rows seen by one only")
+    cr.add_argument("meshes", metavar="MESH", nargs="+",
+                    help="mesh files or 'suzanne'; FILE@+Y names the file's up axis (default: --up)")
+    cr.add_argument("--out", required=True, type=Path,
+                    help="result directory: <object>/eevee/, <object>/raycast/, <object>/worst/*.png, "
+                         "renderers.json and renderers.md")
+    cr.add_argument("--up", default="+Z", choices=UP_CHOICES, help="the meshes' up axis (default +Z)")
+    cr.add_argument("--preset", default="default", help="preset of the capture and the detector (default: default)")
+    cr.add_argument("--frames", type=int, default=24, help="frames per turn (default 24)")
+    cr.add_argument("--resolution", type=int, default=50, metavar="PCT",
+                    help="percentage of the preset's image size (default 50)")
+    cr.add_argument("--samples", type=int, help="Eevee samples per pixel (default: the preset's)")
+    cr.add_argument("--crops", type=int, default=8, help="PNG crops of the worst rows per object (default 8)")
+    cr.add_argument("--resume", action="store_true", help="keep the frames already in --out (same rig only)")
+
     e = sub.add_parser("evaluate", help="accuracy of a mesh against a ground-truth mesh")
     e.add_argument("--truth", required=True, type=Path, help="ground-truth mesh")
     e.add_argument("--mesh", required=True, type=Path, help="reconstructed mesh")
@@ -314,6 +331,18 @@ def run(argv) -> int:
             return EXIT_FLAGGED if any(r["passes_report_rule"] is False for r in rows) else EXIT_OK
         if args.command == "bench":
             return _bench(args)
+        if args.command == "compare-renderers":
+            from ..core.renderer_compare import markdown_table as renderer_table
+            from .renderer_compare import ENGINES, compare_renderers
+            objects = []
+            for spec in args.meshes:
+                path, _, up = spec.partition("@")
+                objects.append((path, up or args.up))
+            rows = compare_renderers(objects, args.out, _preset(args), resume=args.resume, progress_stream=sys.stderr,
+                                     crops=args.crops)
+            print(renderer_table(rows, ENGINES))
+            print(f"Written {args.out / 'renderers.json'}, {args.out / 'renderers.md'}")
+            return EXIT_OK
         if args.command == "import-scan":
             from ..core import fabscan, horus
             scan = {"fabscan": fabscan, "horus": horus}[args.scanner].import_capture(args.src, args.out, args.config)
