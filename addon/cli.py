@@ -111,6 +111,9 @@ def build_parser() -> argparse.ArgumentParser:
     cr.add_argument("--resolution", type=int, default=50, metavar="PCT",
                     help="percentage of the preset's image size (default 50)")
     cr.add_argument("--samples", type=int, help="Eevee samples per pixel (default: the preset's)")
+    cr.add_argument("--supersample", type=int, default=3, metavar="N",
+                    help="the analytic renderer's rays per pixel along each axis, averaged as a camera pixel "
+                         "integrates light (default 3; 1: one ray through the pixel centre, as scan --engine raycast)")
     cr.add_argument("--crops", type=int, default=8, help="PNG crops of the worst rows per object (default 8)")
     cr.add_argument("--resume", action="store_true", help="keep the frames already in --out (same rig only)")
 
@@ -339,7 +342,7 @@ def run(argv) -> int:
                 path, _, up = spec.partition("@")
                 objects.append((path, up or args.up))
             rows = compare_renderers(objects, args.out, _preset(args), resume=args.resume, progress_stream=sys.stderr,
-                                     crops=args.crops)
+                                     crops=args.crops, supersample=args.supersample)
             print(renderer_table(rows, ENGINES))
             print(f"Written {args.out / 'renderers.json'}, {args.out / 'renderers.md'}")
             return EXIT_OK

@@ -21,19 +21,23 @@ from ..core.scan_format import load_scan, write_json_atomic
 ENGINES = ("eevee", "raycast")  # a (compared) and b (the reference)
 
 
-def _render(spec: str, out_dir: Path, preset: dict, up: str, resume: bool, progress_stream) -> dict:
-    """Frames and scan.json of one engine in out_dir (frames on disk kept with resume); Eevee's
-    seconds per frame (the first frame, with shader compilation, apart)."""
-    from .capture import load_checked_mesh, scan_file
-    if preset["capture"]["engine"] == "raycast":
-        t0 = time.perf_counter()
-        scan_file(spec, out_dir, preset, resume=resume, progress_stream=progress_stream, reconstruct=False, up=up)
-        n = int(preset["capture"]["frames"])
-        return {"seconds": round(time.perf_counter() - t0, 2), "seconds_per_frame": round((time.perf_counter() - t0) / n, 3)}
-    from . import rig as rigmod
-    from .capture import ScanJob, reset_scene
+def _render(spec: str, out_dir: Path, preset: dict, up: str, resume: bool, progress_stream,
+            supersample: int = 1) -> dict:
+    """Frames and scan.json of one engine in out_dir (frames on disk kept with resume); seconds per
+    frame (Eevee's first frame, with shader compilation, apart)."""
+    from .capture import load_checked_mesh
     name = "suzanne" if spec.lower() == "suzanne" else Path(spec).stem
     mesh, check = load_checked_mesh(spec, up)
+    if preset["capture"]["engine"] == "raycast":
+        from ..core.raycast_render import RaycastSettings
+        from ..core.simulate import simulate_scan
+        t0 = time.perf_counter()
+        simulate_scan(mesh, out_dir, preset, RaycastSettings(supersample=supersample), progress_stream=progress_stream,
+                      object_name=name, resume=resume, units=check["units"])
+        n = int(preset["capture"]["frames"])
+        return {"supersample": supersample, "seconds_per_frame": round((time.perf_counter() - t0) / n, 3)}
+    from . import rig as rigmod
+    from .capture import ScanJob, reset_scene
     scene = reset_scene()
     ob = (rigmod.mesh_object_from_file("suzanne", up=up) if spec.lower() == "suzanne"
           else rigmod.object_from_trimesh(mesh, name))
@@ -48,9 +52,12 @@ def _render(spec: str, out_dir: Path, preset: dict, up: str, resume: bool, progr
 
 
 def compare_renderers(objects: list[tuple[str, str]], out_dir, preset: dict, resume: bool = False,
-                      progress_stream=None, crops: int = 8, table: str = "renderers") -> list[dict]:
+                      progress_stream=None, crops: int = 8, table: str = "renderers",
+                      supersample: int = 3) -> list[dict]:
     """objects: (mesh spec, up axis). For each, out_dir/<name>/eevee/ and raycast/ (scan
-    directories), out_dir/<name>/worst/*.png; the table in out_dir/<table>.json and .md."""
+    directories), out_dir/<name>/worst/*.png; the table in out_dir/<table>.json and .md.
+    `supersample`: the analytic renderer's rays per pixel along each axis (1: one ray through the
+    pixel centre, as `scan --engine raycast`; Eevee's pixels integrate over their area)."""
     import imageio.v3 as iio
 
     from ..core.images import read_raw
@@ -64,7 +71,7 @@ def compare_renderers(objects: list[tuple[str, str]], out_dir, preset: dict, res
             if progress_stream is not None:
                 print(f"{name}: {engine}", file=progress_stream, flush=True)
             timing[engine] = _render(spec, dirs[engine], with_overrides(preset, **{"capture.engine": engine}), up,
-                                     resume, progress_stream)
+                                     resume, progress_stream, supersample)
         a_dir, b_dir = dirs["eevee"] / "scan_00", dirs["raycast"] / "scan_00"
         result = compare_scans(a_dir, b_dir, preset["reconstruct"])
         a, _ = result.pop("stripes")
@@ -87,6 +94,6 @@ def compare_renderers(objects: list[tuple[str, str]], out_dir, preset: dict, res
     cap = preset["capture"]
     write_json_atomic(out_dir / f"{table}.json", {
         "preset": preset.get("name"), "frames": cap.get("frames"), "resolution_percent": cap.get("resolution_percent"),
-        "samples": cap.get("samples"), "blender": bpy.app.version_string, "rows": rows})
+        "samples": cap.get("samples"), "raycast_supersample": supersample, "blender": bpy.app.version_string, "rows": rows})
     (out_dir / f"{table}.md").write_text(markdown_table(rows, ENGINES))
     return rows

@@ -27,6 +27,9 @@ class RaycastSettings:
     noise: float = 0.0  # standard deviation of additive sensor noise (0..1 scale)
     seed: int = 0
     face_colors: np.ndarray | None = None  # (faces, 3) RGB albedo per face (a texture); None: grey albedo
+    # rays per pixel along each axis, averaged (a box over the pixel's area, as a camera pixel
+    # integrates light); 1: one ray through the pixel centre (thin stripes alias to 1-px runs)
+    supersample: int = 1
 
 
 class RaycastRenderer:
@@ -38,6 +41,13 @@ class RaycastRenderer:
         uu, vv = np.meshgrid(np.arange(cam.width) + 0.5, np.arange(cam.height) + 0.5)
         self.dirs = pixel_rays(uu.ravel(), vv.ravel(), cam).astype(np.float32)
         self.shape = (cam.height, cam.width)
+        ss = int(settings.supersample)
+        self.sub_dirs = []  # one ray per pixel for each sub-pixel offset (pixel centre excluded)
+        if ss > 1:
+            offsets = (np.arange(ss) + 0.5) / ss - 0.5
+            for oy in offsets:
+                for ox in offsets:
+                    self.sub_dirs.append(pixel_rays(uu.ravel() + ox, vv.ravel() + oy, cam).astype(np.float32))
         # width of one pixel at the object's distance, to express the sheet thickness in pixels
         centre = scan.turntable.center + scan.turntable.axis * scan.turntable.height * 0.4
         self.px_world = np.linalg.norm(centre - cam.center) / cam.fx
@@ -52,17 +62,31 @@ class RaycastRenderer:
         return scene
 
     def render(self, angle_deg: float, laser_id: int = 0, laser_on: bool = True, frame_index: int = 0):
-        """(image float32 HxWx3 in [0, 1], true stripe centre u per row (NaN where none))."""
-        o3d = self._o3d
-        cam, laser = self.scan.camera, self.scan.laser(laser_id)
+        """(image float32 HxWx3 in [0, 1], true stripe centre u per row (NaN where none)). With
+        `supersample` > 1 each pixel is the mean of ss x ss rays over its area; the true centres
+        come from the pixel-centre rays."""
+        laser = self.scan.laser(laser_id)
         scene = self._scene(angle_deg)
-        n = self.dirs.shape[0]
-        rays = np.concatenate([np.repeat(cam.center[None].astype(np.float32), n, 0), self.dirs], axis=1)
+        img, centre_u = self._shade(scene, self.dirs, laser, laser_on, centres=True)
+        if self.sub_dirs:
+            img = np.mean([self._shade(scene, d, laser, laser_on)[0] for d in self.sub_dirs], axis=0)
+        img = img.reshape(*self.shape, 3)
+        if self.s.noise > 0:
+            rng = np.random.default_rng(self.s.seed + 7919 * frame_index + (0 if laser_on else 1))
+            img = img + rng.normal(0.0, self.s.noise, img.shape).astype(np.float32)
+        return np.clip(img, 0.0, 1.0), centre_u
+
+    def _shade(self, scene, dirs, laser, laser_on: bool, centres: bool = False):
+        """Radiance (n, 3) of one ray per pixel along `dirs`, and the true stripe centres if asked."""
+        o3d = self._o3d
+        cam = self.scan.camera
+        n = dirs.shape[0]
+        rays = np.concatenate([np.repeat(cam.center[None].astype(np.float32), n, 0), dirs], axis=1)
         hit = scene.cast_rays(o3d.core.Tensor(rays))
         t = hit["t_hit"].numpy()
         normals = hit["primitive_normals"].numpy()
         ok = np.isfinite(t)
-        pts = cam.center + self.dirs * t[:, None]
+        pts = cam.center + dirs * t[:, None]
         if self.s.face_colors is not None:
             prim = hit["primitive_ids"].numpy()
             albedo = np.zeros((n, 3), np.float32)
@@ -70,7 +94,7 @@ class RaycastRenderer:
         else:
             albedo = np.full((n, 3), self.s.albedo, np.float32)
         # Lambertian ambient term seen by the camera
-        ndotv = np.abs(np.einsum("ij,ij->i", normals, -self.dirs))
+        ndotv = np.abs(np.einsum("ij,ij->i", normals, -dirs))
         img = np.zeros((n, 3), np.float32)
         img[ok] = self.s.ambient * albedo[ok] * ndotv[ok, None]
         centre_u = np.full(self.shape[0], np.nan)
@@ -90,12 +114,9 @@ class RaycastRenderer:
                 red = albedo[idx, 0] / self.s.albedo  # the laser is red: it reflects by the red albedo
                 val = self.s.peak * red * cos_l * np.exp(-0.5 * (d[idx] / sigma) ** 2) * (~occluded)
                 img[idx, 0] += val.astype(np.float32)
-                centre_u = self._true_centres(d, ok, occluded, idx)
-        img = img.reshape(*self.shape, 3)
-        if self.s.noise > 0:
-            rng = np.random.default_rng(self.s.seed + 7919 * frame_index + (0 if laser_on else 1))
-            img = img + rng.normal(0.0, self.s.noise, img.shape).astype(np.float32)
-        return np.clip(img, 0.0, 1.0), centre_u
+                if centres:
+                    centre_u = self._true_centres(d, ok, occluded, idx)
+        return img, centre_u
 
     def _true_centres(self, d, ok, occluded, idx):
         """Sub-pixel u where the signed plane distance crosses zero along each row (first lit crossing)."""

@@ -83,7 +83,8 @@ def simulate_scan(mesh: TriMesh, out_dir, preset: dict, settings: RaycastSetting
     scan = Scan(camera=geo.camera, lasers=lasers, turntable=geo.turntable, frames=frames, laser_off=off,
                 encoding="linear", units=units,
                 render={"engine": "raycast", "stripe_sigma_px": settings.stripe_sigma_px, "peak": settings.peak,
-                        "noise": settings.noise, "seed": settings.seed, "preset": preset.get("name")},
+                        "noise": settings.noise, "seed": settings.seed, "preset": preset.get("name"),
+                        **({"supersample": settings.supersample} if settings.supersample > 1 else {})},
                 truth={"mesh": "../truth.ply", "pose": (np.eye(4) if truth_pose is None else truth_pose).tolist()},
                 source={"object": object_name, **({"pose": pose_info} if pose_info else {})}, root=scan_dir)
     check_output(scan, resume)

@@ -124,3 +124,33 @@ def test_join_keeps_frames_apart():
     sp = StripePoints(np.array([3, 4]), np.array([1.0, 2.0]), np.ones(2))
     j = FrameStripes.join([(7, sp, np.zeros((2, 3))), (9, sp, np.ones((2, 3)))])
     assert j.frame.tolist() == [7, 7, 9, 9] and j.row.tolist() == [3, 4, 3, 4]
+
+
+def test_supersampled_analytic_frames_keep_the_stripe_centre_and_widen_thin_runs():
+    """supersample 3 averages 3 x 3 rays over each pixel (a camera pixel's area): the detected
+    centres stay on the true ones, and a stripe thinner than a pixel no longer aliases to 1-px runs."""
+    import open3d as o3d
+    from turntable_scanner.core.detect import detect_subpixel, stripe_intensity
+    from turntable_scanner.core.mesh_io import TriMesh
+    from turntable_scanner.core.presets import load_preset, with_overrides
+    from turntable_scanner.core.raycast_render import RaycastRenderer, RaycastSettings
+    from turntable_scanner.core.rig_geometry import build_rig
+    from turntable_scanner.core.scan_format import Frame, Scan
+    from turntable_scanner.core.simulate import image_size, place_on_turntable
+    mesh, r, h = place_on_turntable(TriMesh.from_open3d(o3d.geometry.TriangleMesh.create_sphere(0.1, 40)))
+    preset = with_overrides(load_preset("default"), **{"capture.resolution_percent": 15})
+    geo = build_rig(r, h, *image_size(preset), preset["rig"])
+    scan = Scan(geo.camera, [geo.laser], geo.turntable, [Frame(0, "unused", 0.0)])
+    widths = {}
+    for ss in (1, 3):
+        img, true_u = RaycastRenderer(mesh, scan, RaycastSettings(stripe_sigma_px=0.3, supersample=ss)).render(0.0)
+        found = detect_subpixel(stripe_intensity(img), threshold=0.08, min_width=1, min_support=0)
+        e = found.u - true_u[found.rows]
+        e = e[np.isfinite(e)]
+        assert len(e) > 50
+        if ss == 3:
+            assert np.sqrt(np.mean(e ** 2)) < 0.15
+        lit = stripe_intensity(img) > 0.08
+        widths[ss] = lit.sum(axis=1)[lit.any(axis=1)]
+    # one ray per pixel: a sub-pixel stripe lights one pixel or two; averaged over the area, more rows reach two
+    assert np.mean(widths[3] >= 2) > np.mean(widths[1] >= 2) + 0.25
