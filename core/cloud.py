@@ -41,6 +41,10 @@ def statistical_outliers(points: np.ndarray, k: int = 20, std_ratio: float = 2.0
 # along_stripes fills segments longer than this many point spacings (the ordinary gap between
 # consecutive rows' samples is about one spacing, which the trim's tolerance covers)
 FILL_FROM = 2.0
+# across_stripes interpolates between two stripes' points only where the segment joining them lies
+# within this angle of both ends' tangent planes (a circular arc so bent departs from its chord by
+# at most 0.13 x the chord, and the Hermite curve that follows both tangents by far less)
+MAX_TURN_DEG = 30.0
 
 
 def small_clusters(points: np.ndarray, radius: float, min_fraction: float = 0.01,
@@ -196,3 +200,57 @@ def uncovered_or_clean(points: np.ndarray, cut: np.ndarray, radius: float) -> np
     d, _ = cKDTree(points[~cut]).query(points[cut], distance_upper_bound=radius, workers=-1)
     keep[np.flatnonzero(cut)[np.isfinite(d)]] = False
     return keep
+
+
+
+def across_stripes(points: np.ndarray, groups: np.ndarray, normals: np.ndarray, spacing: float, max_length: float,
+                   trusted: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(points, normals) between each point and the nearest point of the next group (the next
+    frame's stripe; the last frame's is followed by the first's), `spacing` apart, on the cubic
+    Hermite curve that leaves each end in its tangent plane, for segments longer than FILL_FROM x
+    spacing and at most `max_length` that lie within MAX_TURN_DEG of both ends' tangent planes, with
+    normals within twice that of each other (not across a depth edge, a fold or a thin rim).
+
+    On a turntable with few frames the gap between consecutive stripes (the angular step times the
+    radius) is many times the spacing along them; screened Poisson has no sample there and its
+    surface sags or bulges between the stripes (Suzanne at 90 frames: 1.9 % of L off), and a trim by
+    the distance to the nearest sample keeps it. Where both stripes' tangent planes agree, the
+    surface between them is the smooth one that joins them, and these points say so. With
+    `trusted` (a mask), only between two trusted points."""
+    points = np.asarray(points, float)
+    if len(points) < 2 or spacing <= 0:
+        return np.zeros((0, 3)), np.zeros((0, 3))
+    n = np.asarray(normals, float)
+    g = np.unique(np.asarray(groups), return_inverse=True)[1].ravel()
+    apart = 4.0 * float(np.ptp(points, axis=0).max()) + max_length + 1.0
+    tree = cKDTree(np.column_stack([points, g * apart]))
+    _, j = tree.query(np.column_stack([points, ((g + 1) % (g.max() + 1)) * apart]), k=1,
+                      distance_upper_bound=max_length, workers=-1)
+    i = np.flatnonzero(j < len(points))  # a point of the next frame within max_length
+    j = j[i]
+    if trusted is not None:
+        trusted = np.asarray(trusted, bool)
+        keep = trusted[i] & trusted[j]
+        i, j = i[keep], j[keep]
+    u = points[j] - points[i]
+    d = np.linalg.norm(u, axis=1)
+    na, nb = n[i], n[j]
+    sin_turn = np.sin(np.radians(MAX_TURN_DEG)) * d
+    ok = ((d > FILL_FROM * spacing) & (np.abs(np.einsum("ij,ij->i", na, u)) <= sin_turn)
+          & (np.abs(np.einsum("ij,ij->i", nb, u)) <= sin_turn)
+          & (np.einsum("ij,ij->i", na, nb) >= np.cos(np.radians(2 * MAX_TURN_DEG))))
+    i, j, u, d, na, nb = i[ok], j[ok], u[ok], d[ok], na[ok], nb[ok]
+    if not len(i):
+        return np.zeros((0, 3)), np.zeros((0, 3))
+
+    def tangent(nrm):  # u in the end's tangent plane, as long as u
+        t = u - np.einsum("ij,ij->i", u, nrm)[:, None] * nrm
+        return t * (d / np.maximum(np.linalg.norm(t, axis=1), 1e-300))[:, None]
+    ta, tb = tangent(na), tangent(nb)
+    m = np.ceil(d / spacing).astype(int)  # pieces per segment
+    seg = np.repeat(np.arange(len(i)), m - 1)
+    t = ((np.arange(len(seg)) - np.repeat(np.cumsum(m - 1) - (m - 1), m - 1) + 1) / np.repeat(m, m - 1))[:, None]
+    out = ((2 * t**3 - 3 * t**2 + 1) * points[i][seg] + (t**3 - 2 * t**2 + t) * ta[seg]
+           + (3 * t**2 - 2 * t**3) * points[j][seg] + (t**3 - t**2) * tb[seg])
+    nn = (1 - t) * na[seg] + t * nb[seg]
+    return out, nn / np.maximum(np.linalg.norm(nn, axis=1, keepdims=True), 1e-300)

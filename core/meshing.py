@@ -34,6 +34,13 @@ def poisson(points, normals, depth: int = 9, trim: float = 1.5, spacing=None) ->
     return remove_vertices(mesh, dist > trim * np.maximum(local, 1e-12))
 
 
+def poisson_cell(points, depth: int) -> float:
+    """The edge of Open3D's finest Poisson octree cell for these points: the bounding cube's largest
+    side x 1.1 (its `scale`) / 2^depth."""
+    points = np.asarray(points, float)
+    return 1.1 * float(np.ptp(points, axis=0).max()) / 2 ** int(depth) if len(points) else 0.0
+
+
 def delaunay(points, alpha: float = 0.0) -> TriMesh:
     """The 2020 report's mesher: PyVista delaunay_3d (alpha 0 = convex hull) and its outer surface."""
     import pyvista as pv

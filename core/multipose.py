@@ -91,7 +91,8 @@ def reconstruct_poses(scan_dirs, preset: dict, out_dir, truth_path=None, progres
             c, n_counts = pl.clean_cloud(raw, settings, scale, link)
         with part.stage("normals"):
             nrm = pl.cloud_normals(c, settings, scale)
-        gap = pl.LocalGap(scan, cloudmod.mean_spacing(c.points), pl.frame_step_rad(scan, skip))
+        along = cloudmod.mean_spacing(c.points)
+        gap = pl.LocalGap(scan, along, pl.frame_step_rad(scan, skip), pl.fill_spacing(c.points, along, settings))
         with part.stage("filter"):
             support = pl.stripe_support(c.points, c.frame, c.cut, nrm, gap.along, link, settings)
         return c, nrm, gap, support, {"detected": builders[k].points_detected, **n_counts}, part

@@ -213,24 +213,43 @@ def _angle_key(angle_deg: float) -> float:
 
 class LocalGap:
     """Sampling distance at a position: half the gap between consecutive frames' stripes there
-    (radius from the axis x angular step / 2), at least the spacing along a stripe."""
+    (radius from the axis x angular step / 2), at least the spacing along a stripe; with `fill`
+    (fill_spacing: the gaps are filled with support points that far apart), at most that."""
 
-    def __init__(self, scan: Scan, along: float, step_rad: float):
-        self.turntable, self.along, self.step = scan.turntable, along, step_rad
+    def __init__(self, scan: Scan, along: float, step_rad: float, fill: float | None = None):
+        self.turntable, self.along, self.step, self.fill = scan.turntable, along, step_rad, fill
 
     def __call__(self, x: np.ndarray, nearest=None) -> np.ndarray:
-        return np.maximum(self.along, 0.5 * axial_radial(x, self.turntable)[1] * self.step)
+        gap = np.maximum(self.along, 0.5 * axial_radial(x, self.turntable)[1] * self.step)
+        return gap if self.fill is None else np.minimum(gap, max(self.along, self.fill))
+
+
+def fill_spacing(points, along: float, settings: dict) -> float | None:
+    """Spacing of the support points between stripes (`reconstruct.fill_between`, Poisson only):
+    the finest Poisson cell (closer points constrain the surface no further), at least the spacing
+    along a stripe; None when off. Where the gaps are filled, the trim measures from these points,
+    and where they are not (a depth edge, a fold, a rim), a wider trim would keep a surface that
+    Poisson bridged over the gap without data."""
+    if not settings.get("fill_between", False) or settings.get("mesher", "poisson") != "poisson":
+        return None
+    from .meshing import poisson_cell
+    return max(along, poisson_cell(points, int(settings.get("poisson_depth", 9))))
 
 
 def stripe_support(points, frame, cut, normals, spacing: float, link: float, settings: dict):
     """(points, normals) along each frame's stripe between samples more than 2 spacings apart
     (cloud.along_stripes; segments up to `link`, the distance that joins neighbouring stripes), for
-    the Poisson mesher (`reconstruct.fill_stripes`; with `fill_clean_only`, only between points not
-    from cut stripe runs); None when off."""
-    if not settings.get("fill_stripes", False) or settings.get("mesher", "poisson") != "poisson":
+    the Poisson mesher (`reconstruct.fill_stripes`), and between consecutive frames' stripes where
+    their tangent planes agree (cloud.across_stripes, `fill_between`, fill_spacing apart); with
+    `fill_clean_only`, only between points not from cut stripe runs; None when both are off."""
+    fill = fill_spacing(points, spacing, settings)
+    if not (settings.get("fill_stripes", False) or fill) or settings.get("mesher", "poisson") != "poisson":
         return None
     trusted = ~np.asarray(cut, bool) if settings.get("fill_clean_only", False) else None
-    return cloudmod.along_stripes(points, frame, spacing, link, normals, trusted)
+    parts = [cloudmod.along_stripes(points, frame, spacing, link, normals, trusted)] if settings.get("fill_stripes") else []
+    if fill:  # and between consecutive frames' stripes (`fill_between`)
+        parts.append(cloudmod.across_stripes(points, frame, normals, fill, link, trusted))
+    return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
 
 
 def cloud_normals(c: Cloud, settings: dict, scale: float) -> np.ndarray:
@@ -407,7 +426,8 @@ def reconstruct(source, preset: dict, out_dir=None, truth_path=None, progress_st
         return report
     with timer.stage("mesh"):
         skip = int(settings.get("image_skip", 1))
-        gap = LocalGap(scan, cloudmod.mean_spacing(cloud.points), frame_step_rad(scan, skip))
+        along = cloudmod.mean_spacing(cloud.points)
+        gap = LocalGap(scan, along, frame_step_rad(scan, skip), fill_spacing(cloud.points, along, settings))
         order = [f.index for f in scan.frames[::skip]]
         mesh = build_mesh(cloud.points, normals, settings, gap,
                           grid=(cloud.frame, cloud.row, order, int(settings.get("pixel_skip", 1)), full_turn(scan)),

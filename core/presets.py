@@ -55,6 +55,7 @@ SCHEMA = {
         "outlier_std": (float, 0.1, 100.0),
         "outlier_relative": (bool,),  # density filter relative to each point's spacing along its stripe
         "fill_stripes": (bool,),  # poisson: points along the stripe between samples far apart join its input
+        "fill_between": (bool,),  # poisson: points between consecutive frames' stripes where their tangent planes agree; the trim follows them
         "fill_clean_only": (bool,),  # fill_stripes only between samples not from stripe runs cut by an edge
         "cut_flank_drop": (float, 0.0, 1.0),  # multi-pose: drop cut runs rising from under this fraction of their peak
         "cut_at_edge": (bool,),  # a stripe run cut by an edge is located at its last lit pixel, not its centroid
