@@ -118,3 +118,21 @@ def test_stripe_fill_skips_segments_with_an_end_from_a_cut_run():
     trusted = np.array([True, True, True, False])  # the last point is from a cut run
     filled, _ = along_stripes(p, frames, spacing=1.0, max_length=6.0, trusted=trusted)
     assert len(filled) == 3 and np.all((filled[:, 1] > 1.0) & (filled[:, 1] < 5.0))
+
+
+def test_across_stripes_follows_the_surface_between_two_stripes_and_stops_at_a_depth_edge():
+    from turntable_scanner.core.cloud import across_stripes
+    # two meridian stripes on a cylinder of radius 1, 0.4 rad apart (the gap of a sparse turn)
+    z = np.linspace(0, 1, 11)
+    a = np.c_[np.ones(11), np.zeros(11), z]
+    b = np.c_[np.cos(0.4) * np.ones(11), np.sin(0.4) * np.ones(11), z]
+    pts, frames = np.concatenate([a, b]), np.r_[np.zeros(11), np.ones(11)]
+    normals = pts * [1, 1, 0]
+    fill, fn = across_stripes(pts, frames, normals, spacing=0.05, max_length=1.0)
+    assert len(fill) >= 2 * 11 * 6  # both ways round the turn (frame 1 -> frame 0 too)
+    assert np.abs(np.hypot(fill[:, 0], fill[:, 1]) - 1).max() < 2e-3  # on the cylinder, not on the chord (0.02 in)
+    np.testing.assert_allclose(np.einsum("ij,ij->i", fn, fill * [1, 1, 0]), 1.0, atol=2e-3)
+    # the second stripe on a step 0.3 behind the first: the segment leaves both tangent planes
+    step = np.c_[np.ones(11) - 0.3, 0.3 * np.ones(11), z]
+    none, _ = across_stripes(np.concatenate([a, step]), frames, np.tile([1.0, 0, 0], (22, 1)), 0.05, 1.0)
+    assert len(none) == 0

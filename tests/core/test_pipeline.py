@@ -179,3 +179,18 @@ def test_cut_flank_drop_applies_to_the_poses_of_a_merge_only():
     img[30:40, 80:85, 0] = [0.3, 0.8, 1.0, 0.8, 0.3]  # a whole profile
     for merge, n in ((False, 20), (True, 10)):
         assert CloudBuilder(scan, preset["reconstruct"], merge=merge).add_frame(scan.frames[0], img) == n
+
+
+def test_few_frames_do_not_bridge_the_gaps_between_stripes(tmp_path):
+    """A torus in 36 frames: the gap between stripes is 9 x the spacing along them. Poisson with
+    nothing between the stripes sagged off the surface there (3.4 % of L) and the trim, relative
+    to the gap, kept it; with the points between the stripes (fill_between) it stays within 1 %."""
+    import open3d as o3d
+    from turntable_scanner.core.mesh_io import TriMesh
+    from turntable_scanner.core.presets import load_preset, with_overrides
+    torus = TriMesh.from_open3d(o3d.geometry.TriangleMesh.create_torus(0.1, 0.03, 60, 30))
+    preset = with_overrides(load_preset("demo"), **{"capture.frames": 36, "capture.resolution_percent": 25})
+    simulate_scan(torus, tmp_path, preset, RaycastSettings(noise=2 / 255), object_name="torus")
+    acc = reconstruct(tmp_path / "scan_00", preset, out_dir=tmp_path)["accuracy"]
+    assert acc["forward"]["max_pct_L"] < 1.0
+    assert acc["forward_pct"] == 100.0 and acc["backward_scannable_pct"] > 95.0
