@@ -10,7 +10,7 @@ setup:
 
 demo: setup
 	rm -rf out/demo
-	$(BIN)/turntable-scanner scan suzanne --out out/demo --preset demo --heatmap
+	$(BIN)/turntable-scanner scan suzanne --out out/demo --preset demo --poses auto --heatmap
 
 test: setup
 	@$(BIN)/python -m pytest; rc=$$?; \

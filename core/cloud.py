@@ -168,15 +168,23 @@ def along_stripes(points: np.ndarray, groups: np.ndarray, spacing: float, max_le
     sel = np.flatnonzero(ok)
     if not sel.size or spacing <= 0:
         return np.zeros((0, 3)), np.zeros((0, 3))
-    m = np.ceil(d[sel] / spacing).astype(int)  # pieces per segment
-    seg = np.repeat(sel, m - 1)
-    t = (np.arange(len(seg)) - np.repeat(np.cumsum(m - 1) - (m - 1), m - 1) + 1) / np.repeat(m, m - 1)
+    piece, t = _pieces(d[sel], spacing)
+    seg = sel[piece]
     out = points[seg] + t[:, None] * (points[j[seg]] - points[seg])
     if normals is None:
         return out, np.zeros((0, 3))
     n = np.asarray(normals, float)
     nn = (1 - t)[:, None] * n[seg] + t[:, None] * n[j[seg]]
     return out, nn / np.maximum(np.linalg.norm(nn, axis=1, keepdims=True), 1e-300)
+
+
+def _pieces(length: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray]:
+    """The points that cut segments of these lengths into pieces at most `spacing` long: the index
+    of each point's segment and its parameter t (0 < t < 1) along it."""
+    m = np.ceil(length / spacing).astype(int)  # pieces per segment
+    seg = np.repeat(np.arange(len(length)), m - 1)
+    t = (np.arange(len(seg)) - np.repeat(np.cumsum(m - 1) - (m - 1), m - 1) + 1) / np.repeat(m, m - 1)
+    return seg, t
 
 
 def mean_spacing(points: np.ndarray, sample: int = 20000, seed: int = 0) -> float:
@@ -247,9 +255,8 @@ def across_stripes(points: np.ndarray, groups: np.ndarray, normals: np.ndarray, 
         t = u - np.einsum("ij,ij->i", u, nrm)[:, None] * nrm
         return t * (d / np.maximum(np.linalg.norm(t, axis=1), 1e-300))[:, None]
     ta, tb = tangent(na), tangent(nb)
-    m = np.ceil(d / spacing).astype(int)  # pieces per segment
-    seg = np.repeat(np.arange(len(i)), m - 1)
-    t = ((np.arange(len(seg)) - np.repeat(np.cumsum(m - 1) - (m - 1), m - 1) + 1) / np.repeat(m, m - 1))[:, None]
+    seg, t = _pieces(d, spacing)
+    t = t[:, None]
     out = ((2 * t**3 - 3 * t**2 + 1) * points[i][seg] + (t**3 - 2 * t**2 + t) * ta[seg]
            + (3 * t**2 - 2 * t**3) * points[j][seg] + (t**3 - t**2) * tb[seg])
     nn = (1 - t) * na[seg] + t * nb[seg]
