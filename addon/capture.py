@@ -6,6 +6,11 @@ no pixels). `ObjectScan` runs every pose of one object: it places the object for
 planned (core.poses) and steps through the poses' ScanJobs. The command line loops over its
 step(); the UI calls it from a timer. Frames already on disk are reused on --resume, so a
 cancelled or crashed scan loses nothing.
+
+A chunk (`steps`, and `pose` for ObjectScan: `scan --pose K --frame-range A:B`) renders only
+those turntable steps and reconstructs nothing, so several processes can share one scan's frames
+(core.distribute); each frame depends on its pose and step only, so they are the bytes one process
+would write.
 """
 
 from __future__ import annotations
@@ -23,7 +28,7 @@ from ..core.errors import InputError
 from ..core.images import read_frame
 from ..core.mesh_io import TriMesh, write_mesh
 from ..core.progress import Progress
-from ..core.scan_format import FRAME_DIR, Scan, check_output, save_scan, turntable_frames
+from ..core.scan_format import FRAME_DIR, SCAN_JSON, Scan, check_output, chunk_steps, save_scan, turntable_frames
 from ..core.timing import StageTimer
 from ..core.validate import MAX_FACES, check_mesh_file, inspect_mesh, remove_stale_temporaries
 from . import rig as rigmod
@@ -34,8 +39,12 @@ class ScanJob:
 
     def __init__(self, scene, ob, out_dir, preset: dict, resume: bool = False, pose_index: int = 0,
                  progress_stream=None, object_name: str | None = None, units: str = "m", truth_pose=None,
-                 pose_info: dict | None = None):
+                 pose_info: dict | None = None, steps: range | None = None):
+        """`steps`: a chunk (see the module doc): those turntable steps only, nothing fed to the
+        reconstruction, scan.json and truth.ply written only where missing (a scan.json found is
+        checked as by resume)."""
         self.scene, self.ob, self.preset = scene, ob, preset
+        self.pose_index = pose_index
         self.out_dir = Path(out_dir)
         self.scan_dir = self.out_dir / f"scan_{pose_index:02d}"
         self.timer = StageTimer()
@@ -54,18 +63,22 @@ class ScanJob:
                          source={"object": object_name or ob.name, **({"pose": pose_info} if pose_info else {})},
                          root=self.scan_dir)
         check_output(self.scan, resume)
-        remove_stale_temporaries(self.scan_dir / FRAME_DIR)
+        self.chunk = steps is not None
+        self.steps = chunk_steps(steps, n)
+        if not self.chunk:  # a chunk leaves other processes' temporaries alone
+            remove_stale_temporaries(self.scan_dir / FRAME_DIR)
         self.out_dir.mkdir(parents=True, exist_ok=True)
         (self.scan_dir / FRAME_DIR).mkdir(parents=True, exist_ok=True)
-        if pose_index == 0:  # truth.ply is in the first pose's frame
-            self._write_truth()
-        save_scan(self.scan, self.scan_dir)
+        if pose_index == 0 and not (self.chunk and (self.out_dir / "truth.ply").exists()):
+            self._write_truth()  # truth.ply is in the first pose's frame
+        if not (self.chunk and (self.scan_dir / SCAN_JSON).exists()):
+            save_scan(self.scan, self.scan_dir)
         self.builder = pipeline.CloudBuilder(self.scan, preset["reconstruct"], self.timer)
         self.index = 0
         self.rendered = 0
         self.reused = 0
         self.render_seconds = []
-        self.progress = Progress(n, "frame", progress_stream)
+        self.progress = Progress(len(self.steps), "frame", progress_stream)
 
     def _write_truth(self):
         verts, faces = rigmod.mesh_arrays(self.ob)
@@ -73,7 +86,8 @@ class ScanJob:
 
     @property
     def total(self) -> int:
-        return len(self.scan.frames)
+        """Turntable steps of this job (every step of the pose, or a chunk's)."""
+        return len(self.steps)
 
     @property
     def done(self) -> bool:
@@ -114,11 +128,13 @@ class ScanJob:
         reconstruction. False when done."""
         if self.done:
             return False
-        frame = self.scan.frames[self.index]
+        step = self.steps[self.index]
+        frame = self.scan.frames[step]
         rendered = self._render_to(frame, True)
-        if self.index < len(self.scan.laser_off):
-            rendered |= self._render_to(self.scan.laser_off[self.index], False)
-        self.builder.read_and_add(frame)
+        if step < len(self.scan.laser_off):
+            rendered |= self._render_to(self.scan.laser_off[step], False)
+        if not self.chunk:
+            self.builder.read_and_add(frame)
         if rendered:
             self.rendered += 1
             note = f"{self.render_seconds[-1]:.1f} s"
@@ -151,13 +167,16 @@ class ObjectScan:
     reuses every frame on disk, so it continues at the pose and frame where it stopped."""
 
     def __init__(self, scene, ob, out_dir, preset: dict, poses=None, pose_seed: int = 0, resume: bool = False,
-                 progress_stream=None, object_name: str | None = None, units: str = "m"):
-        from ..core.poses import check_pose_dirs, parse_spec, plan_poses
+                 progress_stream=None, object_name: str | None = None, units: str = "m", pose: int | None = None,
+                 steps: range | None = None):
+        """`pose`: only that pose (default every pose); `steps`: a chunk (see the module doc), only
+        those turntable steps; reconstruct() is not for chunks."""
+        from ..core.poses import check_pose_dirs, check_pose_index, parse_spec, plan_poses
         from ..core.scannable import pose_coverage
         self.scene, self.ob, self.preset = scene, ob, preset
         self.out_dir = Path(out_dir)
         self._job_args = {"resume": resume, "progress_stream": progress_stream, "object_name": object_name,
-                          "units": units}
+                          "units": units, "steps": steps}
         spec = preset["capture"].get("poses", 1) if poses is None else poses
         self.plan = None
         if parse_spec(spec) != []:
@@ -165,8 +184,10 @@ class ObjectScan:
             self.base = ob.matrix_world.copy()
             self.plan = plan_poses(TriMesh(*rigmod.mesh_arrays(ob)), spec, pose_seed, coverage=pose_coverage(preset))
             check_pose_dirs(self.out_dir, len(self.plan))
+        check_pose_index(pose, self.n_poses)
+        self._poses = list(range(self.n_poses)) if pose is None else [pose]
         self.jobs: list[ScanJob] = []
-        self._start_pose(0)
+        self._start_pose(self._poses[0])
 
     def _place(self, k: int) -> None:
         from mathutils import Matrix
@@ -196,17 +217,17 @@ class ObjectScan:
 
     @property
     def pose(self) -> int:
-        return len(self.jobs) - 1
+        return self.job.pose_index
 
     @property
     def total(self) -> int:
         """Frames of every pose (each pose has the same turntable sequence)."""
-        return self.n_poses * self.job.total
+        return len(self._poses) * self.job.total
 
     @property
     def index(self) -> int:
         """Frames done over every pose."""
-        return self.pose * self.job.total + self.job.index
+        return (len(self.jobs) - 1) * self.job.total + self.job.index
 
     @property
     def rendered(self) -> int:
@@ -218,13 +239,13 @@ class ObjectScan:
 
     @property
     def done(self) -> bool:
-        return self.job.done and self.pose + 1 >= self.n_poses
+        return self.job.done and len(self.jobs) >= len(self._poses)
 
     def step(self) -> bool:
         """One frame of the current pose (the next pose is set up once its predecessor is done).
         False when every pose is done."""
         if self.job.done and not self.done:
-            self._start_pose(self.pose + 1)
+            self._start_pose(self._poses[len(self.jobs)])
         self.job.step()
         return not self.done
 
@@ -289,13 +310,15 @@ def reset_scene():
 
 def scan_file(mesh_spec: str, out_dir, preset: dict, resume: bool = False, progress_stream=None,
               reconstruct: bool = True, up: str = "+Z", units: str = "auto", max_faces: int = MAX_FACES,
-              poses=None, pose_seed: int = 0, registration: dict | None = None) -> dict:
+              poses=None, pose_seed: int = 0, registration: dict | None = None, pose: int | None = None,
+              steps: range | None = None) -> dict:
     """Headless scan of a mesh file (or 'suzanne'): new scene, rig, frames, reconstruction, report.
 
     The mesh is checked first (core.validate: size, units, faces, manifoldness, placement); what was
     found goes into report.json under `input`, its warnings to progress_stream (stderr). `poses` as
     `scan --poses` (core.poses; default the preset's capture.poses): each pose turns and places the
-    object before its turn (ObjectScan, the same as the UI's Scan)."""
+    object before its turn (ObjectScan, the same as the UI's Scan). `pose`, `steps`: render only
+    that chunk, and reconstruct nothing (`scan --pose K --frame-range A:B`)."""
     import sys
     out_dir = Path(out_dir).resolve()
     name = "suzanne" if mesh_spec.lower() == "suzanne" else Path(mesh_spec).stem
@@ -304,9 +327,13 @@ def scan_file(mesh_spec: str, out_dir, preset: dict, resume: bool = False, progr
         print(f"turntable-scanner: warning: {w}", file=progress_stream or sys.stderr)
     extra = {"input": check}
     poses = preset["capture"].get("poses", 1) if poses is None else poses
+    if pose is not None and steps is None:  # one pose's every step, as a chunk
+        steps = range(int(preset["capture"].get("frames", 400)))
+    chunk = {"pose": pose, "steps": steps}
+    reconstruct = reconstruct and steps is None
     if preset["capture"].get("engine") == "raycast":
         return _raycast_scan(mesh, name, out_dir, preset, resume, progress_stream, reconstruct, check["units"], extra,
-                             poses, pose_seed, registration)
+                             poses, pose_seed, registration, chunk)
     if int(preset["rig"].get("lasers", 1)) > 1:
         from ..core.errors import InputError
         raise InputError("two lasers are simulated by the raycast engine only (--engine raycast); the "
@@ -315,7 +342,7 @@ def scan_file(mesh_spec: str, out_dir, preset: dict, resume: bool = False, progr
     ob = (rigmod.mesh_object_from_file("suzanne", up=up) if mesh_spec.lower() == "suzanne"
           else rigmod.object_from_trimesh(mesh, name))
     job = ObjectScan(scene, ob, out_dir, preset, poses, pose_seed, resume=resume, progress_stream=progress_stream,
-                     object_name=name, units=check["units"])
+                     object_name=name, units=check["units"], **chunk)
     job.run()
     if not reconstruct:
         return {"scan_dir": str(job.jobs[0].scan_dir)}
@@ -346,17 +373,21 @@ def load_trimesh(mesh_spec: str, up: str = "+Z") -> TriMesh:
 
 
 def _raycast_scan(mesh, name, out_dir, preset, resume, progress_stream, reconstruct, units="m", extra=None,
-                  poses="1", pose_seed: int = 0, registration: dict | None = None):
-    """The analytic renderer (core.simulate) instead of Blender's: same scan contract, no GPU path."""
+                  poses="1", pose_seed: int = 0, registration: dict | None = None, chunk: dict | None = None):
+    """The analytic renderer (core.simulate) instead of Blender's: same scan contract, no GPU path.
+    `chunk` ({"pose", "steps"}): only those frames (simulate_poses, simulate_scan)."""
+    from ..core.poses import check_pose_index
     from ..core.simulate import simulate_poses, simulate_scan
+    chunk = chunk or {}
     timer = StageTimer()
     with timer.stage("render"):
         if str(poses).strip() == "1":
+            check_pose_index(chunk.get("pose"), 1)
             scans = [simulate_scan(mesh, out_dir, preset, progress_stream=progress_stream, object_name=name,
-                                   resume=resume, units=units)]
+                                   resume=resume, units=units, steps=chunk.get("steps"))]
         else:
             scans = simulate_poses(mesh, out_dir, preset, poses, pose_seed, progress_stream=progress_stream,
-                                   object_name=name, resume=resume, units=units)
+                                   object_name=name, resume=resume, units=units, **chunk)
     if not reconstruct:
         return {"scan_dir": str(scans[0].root)}
     source = scans[0].root if len(scans) == 1 else out_dir

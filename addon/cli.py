@@ -68,6 +68,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--heatmap", action="store_true",
                    help="also render heatmap.png (Blender, Eevee) of the result beside its ground truth, "
                         "with the colour scale, and put it in report.html")
+    _spread_flags(s)
 
     r = sub.add_parser("reconstruct", help="reconstruct from the frames already in a scan or result directory")
     r.add_argument("dir", metavar="DIR", type=Path, help="a scan directory (scan.json) or a result directory (scan_NN/)")
@@ -134,6 +135,54 @@ def build_parser() -> argparse.ArgumentParser:
 
     sub.add_parser("presets", help="list the presets")
     return p
+
+
+def _frame_range(text: str) -> range:
+    a, sep, b = text.partition(":")
+    if not (sep and a.strip().isdigit() and b.strip().isdigit()):
+        raise argparse.ArgumentTypeError(f"'{text}': expected A:B, turntable steps A to B-1 (e.g. 0:50)")
+    return range(int(a), int(b))
+
+
+def _spread_flags(p):
+    g = p.add_argument_group("spreading a scan over processes and machines (README: Scaling out)")
+    g.add_argument("--jobs", type=int, default=1, metavar="N",
+                   help="render with N processes on this machine (each its own Blender), in chunks of frames")
+    g.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run the chunks, reconstructions and merges as tasks on a Dask cluster: tcp://HOST:8786, "
+                        "tls://HOST:8786 (with --tls-*), or local:N (N worker processes on 127.0.0.1); --out must "
+                        "be a folder every worker can reach at the same path")
+    g.add_argument("--chunk-frames", type=int, metavar="N",
+                   help="turntable steps per chunk (default: the steps / --jobs; 50 on a cluster)")
+    g.add_argument("--tls-ca-file", type=Path, metavar="PEM", help="CA certificate of the cluster (tls://)")
+    g.add_argument("--tls-cert", type=Path, metavar="PEM", help="this client's certificate (tls://)")
+    g.add_argument("--tls-key", type=Path, metavar="PEM", help="this client's private key (tls://)")
+    g.add_argument("--pose", type=int, metavar="K",
+                   help="a chunk: render pose K only (0 = the first) and reconstruct nothing")
+    g.add_argument("--frame-range", type=_frame_range, metavar="A:B",
+                   help="a chunk: render turntable steps A to B-1 only (of every pose, or of --pose K) and "
+                        "reconstruct nothing; frames on disk are reused; 0:0 renders nothing but writes truth.ply "
+                        "and every pose's scan.json")
+
+
+SPREAD_ONLY = ("jobs", "scheduler", "chunk_frames", "tls_ca_file", "tls_cert", "tls_key", "pose", "frame_range")
+
+
+def _task_argv(parser, args) -> list[str]:
+    """The scan options of `args` as the command line of one task (core.distribute): every option
+    set, less the object, --out, --resume and the spreading options (the tasks get their own)."""
+    scan = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices["scan"]
+    argv = ["--debug"] if args.debug else []
+    argv.append("scan")
+    for action in scan._actions:
+        if not action.option_strings or action.dest in (*SPREAD_ONLY, "help", "out", "resume", "no_reconstruct"):
+            continue
+        value = getattr(args, action.dest)
+        if value is None or value is False or value == action.default:
+            continue
+        flag = next(o for o in action.option_strings if o.startswith("--"))
+        argv += [flag] if value is True else [flag, str(value)]
+    return argv
 
 
 def _reconstruct_flags(p):
@@ -232,14 +281,25 @@ def _scan(args) -> int:
     from ..core.batch import list_objects, run_batch, summary_markdown
     from ..core.validate import check_output_dir
     objects, folders, batch = list_objects(args.mesh)
+    chunk = args.pose is not None or args.frame_range is not None
+    spread = args.jobs != 1 or args.scheduler is not None
+    if chunk and (batch or spread):
+        raise InputError("--pose and --frame-range render one chunk of one object's scan; expected one MESH and "
+                         "no --jobs or --scheduler", None, "--pose/--frame-range")
+    if args.jobs < 1 or (args.chunk_frames is not None and args.chunk_frames < 1):
+        raise InputError("expected a number >= 1", None, "--jobs" if args.jobs < 1 else "--chunk-frames")
     check_output_dir(args.out, folders, [s for _, s in objects if s.lower() != "suzanne"], batch, args.resume)
     preset = _preset(args)
+    if spread:
+        return _spread(args, objects, batch, preset)
+    if chunk:
+        args.no_reconstruct = True
     from .capture import scan_file
 
     def scan_one(spec, out):
         report = scan_file(spec, out, preset, resume=args.resume, reconstruct=not args.no_reconstruct, up=args.up,
                            units=args.units, max_faces=args.max_faces, poses=args.poses, pose_seed=args.pose_seed,
-                           registration=_registration(args))
+                           registration=_registration(args), pose=args.pose, steps=args.frame_range)
         if args.heatmap and not args.no_reconstruct:
             from .result_render import add_heatmap_to_report
             report = add_heatmap_to_report(out)
@@ -254,10 +314,82 @@ def _scan(args) -> int:
             return EXIT_OK
         return _done(report, args.out, None)
     rows = run_batch(objects, args.out, scan_one, sys.stderr)
+    return _batch_done(rows, args.out)
+
+
+def _batch_done(rows: list[dict], out: Path) -> int:
+    from ..core.batch import summary_markdown
     print(summary_markdown(rows))
-    print(f"Summary in {args.out / 'summary.json'}, summary.csv, summary.md: "
+    print(f"Summary in {out / 'summary.json'}, summary.csv, summary.md: "
           + ", ".join(f"{sum(r['status'] == s for r in rows)} {s}" for s in ("ok", "flagged", "failed")))
     return EXIT_OK if all(r["status"] == "ok" for r in rows) else EXIT_FLAGGED
+
+
+def _spread(args, objects, batch: bool, preset: dict) -> int:
+    """`scan --jobs N` / `--scheduler ADDRESS`: the scan as tasks (core.distribute), each the scan
+    command in a fresh process; the same results, summary and exit code as the one-process scan."""
+    from ..core import distribute
+    from ..core.batch import result_row, row_line, write_summary
+    steps = int(preset["capture"].get("frames", 400))
+    if args.scheduler is not None:
+        security = distribute.dask_security(args.scheduler, args.tls_ca_file, args.tls_cert, args.tls_key)
+        backend = distribute.DaskBackend(args.scheduler, security)
+        jobs = None
+        if args.scheduler.startswith("tcp://") and not args.scheduler[6:].startswith(("127.", "localhost")):
+            print("turntable-scanner: warning: a tcp:// scheduler runs the code of anyone who reaches it, unencrypted; "
+                  "keep it on a private network or use tls:// (README: Scaling out)", file=sys.stderr)
+    else:
+        backend, jobs = distribute.LocalBackend(args.jobs, _task_prefix()), args.jobs
+    print(f"turntable-scanner: {len(objects)} object(s) on {backend.where}"
+          + (f"; dashboard {backend.dashboard}" if getattr(backend, "dashboard", None) else ""), file=sys.stderr)
+    rows, order = [], {name: i for i, (name, _) in enumerate(objects)}
+
+    def on_done(obj, finished):  # a batch's row and summary, as each object finishes
+        if not batch:
+            return
+        report = None
+        if obj.reason is None:
+            report = ({"scan_dir": str(obj.out / "scan_00")} if args.no_reconstruct
+                      else json.loads((obj.out / "report.json").read_text()))
+        row = result_row(obj.name, obj.spec, report, obj.reason, time.perf_counter() - obj.started)
+        rows.append(row)
+        rows.sort(key=lambda r: order[r["object"]])
+        print(row_line(row), file=sys.stderr, flush=True)
+        if obj.reason is None and not args.no_reconstruct:
+            print(obj.result["stdout"], end="", flush=True)
+        write_summary(rows, args.out)
+
+    try:
+        objs = distribute.spread_scan(objects, args.out, batch, _task_argv(build_parser(), args), steps, backend,
+                                      args.chunk_frames or distribute.default_chunk_steps(steps, jobs), args.resume,
+                                      not args.no_reconstruct, sys.stderr, on_done)
+    finally:
+        backend.close()
+    if batch:
+        return _batch_done(rows, args.out)
+    obj = objs[0]
+    if obj.result is not None:
+        print(obj.result["stdout"], end="")
+        for line in obj.result["stderr"].splitlines():
+            if line.startswith(("turntable-scanner: warning", "turntable-scanner: flagged", "turntable-scanner: error",
+                                "turntable-scanner: internal")):
+                print(line, file=sys.stderr)
+    if obj.reason is not None and obj.result is None:
+        print(f"turntable-scanner: {obj.reason}", file=sys.stderr)
+        return EXIT_INTERNAL
+    if args.no_reconstruct and obj.reason is None:
+        print(f"Frames and scan.json in {obj.out / 'scan_00'}")
+        return EXIT_OK
+    return obj.result["rc"]
+
+
+def _task_prefix() -> list[str] | None:
+    """How a local task runs the command: inside Blender (`blender --command`), Blender itself in the
+    background; otherwise this Python (core.distribute.command_prefix)."""
+    import bpy
+    if bpy.app.binary_path and not getattr(bpy.app, "module", False):
+        return [bpy.app.binary_path, "--background", "--command", "turntable_scanner"]
+    return None
 
 
 def run(argv) -> int:
@@ -386,4 +518,10 @@ def blender_command(argv) -> int:
 
 
 def main() -> None:
+    from ..core.distribute import watch_parent
+    watch_parent()
     sys.exit(run(sys.argv[1:]))
+
+
+if __name__ == "__main__":  # python -m turntable_scanner.addon.cli: how core.distribute runs a task
+    main()

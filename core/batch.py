@@ -54,24 +54,36 @@ def run_batch(objects: list[tuple[str, str]], out_dir, scan_one, stream=None) ->
         if stream is not None:
             print(f"object {i + 1}/{len(objects)}: {name} ({spec})", file=stream, flush=True)
         t0 = time.perf_counter()
-        row = {"object": name, "input": spec, "result": name}
+        report, reason = None, None
         try:
             report = scan_one(spec, out_dir / name)
-            reasons = flag_reasons(report)
-            row.update(status="flagged" if reasons else "ok", reason="; ".join(reasons), **_numbers(report))
         except InputError as exc:
-            row.update(status="failed", reason=f"input error: {exc}")
+            reason = f"input error: {exc}"
         except (KeyboardInterrupt, SystemExit):
             raise
         except Exception as exc:  # one object's internal error must not stop a night's batch
-            row.update(status="failed", reason=f"internal error: {type(exc).__name__}: {exc}")
-        row["seconds"] = round(time.perf_counter() - t0, 2)
-        rows.append(row)
+            reason = f"internal error: {type(exc).__name__}: {exc}"
+        rows.append(result_row(name, spec, report, reason, time.perf_counter() - t0))
         if stream is not None:
-            print(f"object {name}: {row['status']}{': ' + row['reason'] if row['reason'] else ''}", file=stream,
-                  flush=True)
+            print(row_line(rows[-1]), file=stream, flush=True)
         write_summary(rows, out_dir)
     return rows
+
+
+def result_row(name: str, spec: str, report: dict | None, reason: str | None, seconds: float) -> dict:
+    """One object's summary row: failed with `reason`, else ok or flagged from its report."""
+    row = {"object": name, "input": spec, "result": name}
+    if reason is not None:
+        row.update(status="failed", reason=reason)
+    else:
+        reasons = flag_reasons(report)
+        row.update(status="flagged" if reasons else "ok", reason="; ".join(reasons), **_numbers(report))
+    row["seconds"] = round(seconds, 2)
+    return row
+
+
+def row_line(row: dict) -> str:
+    return f"object {row['object']}: {row['status']}{': ' + row['reason'] if row['reason'] else ''}"
 
 
 def _numbers(report: dict) -> dict:

@@ -158,3 +158,9 @@ def check_pose_dirs(out_dir, n: int) -> None:
     if extra:
         raise InputError(f"holds {', '.join(extra)} from an earlier scan with more poses than the {n} planned "
                          "now: choose a new --out (or remove them)", out_dir)
+
+
+def check_pose_index(pose: int | None, n: int) -> None:
+    """`scan --pose K` names one of the n planned poses."""
+    if pose is not None and not 0 <= pose < n:
+        raise InputError(f"pose {pose}: this scan has {n} pose(s), numbered 0 to {n - 1}", "--pose")

@@ -122,6 +122,17 @@ def turntable_frames(n: int, laser_off: bool = False, lasers=(0,)) -> tuple[list
     return frames, off
 
 
+def chunk_steps(steps: range | None, n: int) -> range:
+    """The turntable steps a chunk of a scan renders (`scan --frame-range A:B`; all n when steps is
+    None), checked against the n steps of a pose."""
+    if steps is None:
+        return range(n)
+    if not 0 <= steps.start <= steps.stop <= n:
+        raise InputError(f"frames {steps.start}:{steps.stop}: expected A:B with 0 <= A <= B <= {n}, the turntable "
+                         "steps of a pose", "--frame-range")
+    return steps
+
+
 def check_output(scan: Scan, resume: bool) -> None:
     """Refuse to overwrite a scan already in scan.root, and to --resume a different one."""
     existing = Path(scan.root) / SCAN_JSON

@@ -16,7 +16,7 @@ from .mesh_io import TriMesh, write_mesh
 from .progress import Progress
 from .raycast_render import RaycastRenderer, RaycastSettings
 from .rig_geometry import build_rig
-from .scan_format import FRAME_DIR, Scan, check_output, save_scan, turntable_frames
+from .scan_format import FRAME_DIR, SCAN_JSON, Scan, check_output, chunk_steps, save_scan, turntable_frames
 from .validate import frame_ok, remove_stale_temporaries
 
 
@@ -46,36 +46,47 @@ def image_size(preset: dict) -> tuple[int, int]:
 
 def simulate_poses(mesh: TriMesh, out_dir, preset: dict, spec="1", seed: int = 0,
                    settings: RaycastSettings = RaycastSettings(), progress_stream=None, object_name: str = "object",
-                   resume: bool = False, units: str = "m") -> list[Scan]:
-    """Plan the poses (core.poses, `spec` as `scan --poses`) and render each into scan_NN/."""
-    from .poses import check_pose_dirs, plan_poses, truth_pose
+                   resume: bool = False, units: str = "m", pose: int | None = None,
+                   steps: range | None = None) -> list[Scan]:
+    """Plan the poses (core.poses, `spec` as `scan --poses`) and render each into scan_NN/ (`pose`:
+    only that one; `steps`: a chunk, see simulate_scan)."""
+    from .poses import check_pose_dirs, check_pose_index, plan_poses, truth_pose
     from .scannable import pose_coverage
     plan = plan_poses(mesh, spec, seed, coverage=pose_coverage(preset))
     check_pose_dirs(out_dir, len(plan))
+    check_pose_index(pose, len(plan))
     scans = []
-    for pose in plan:
-        m = pose.placement
+    for p in plan if pose is None else plan[pose:pose + 1]:
+        m = p.placement
         scans.append(simulate_scan(TriMesh(mesh.vertices @ m[:3, :3].T + m[:3, 3], mesh.faces), out_dir, preset,
-                                   settings, pose.index, progress_stream, object_name, resume, units,
-                                   truth_pose=truth_pose(plan, pose.index), pose_info=pose.scan_info()))
+                                   settings, p.index, progress_stream, object_name, resume, units,
+                                   truth_pose=truth_pose(plan, p.index), pose_info=p.scan_info(), steps=steps))
     return scans
 
 
 def simulate_scan(mesh: TriMesh, out_dir, preset: dict, settings: RaycastSettings = RaycastSettings(),
                   pose_index: int = 0, progress_stream=None, object_name: str = "object", resume: bool = False,
-                  units: str = "m", truth_pose: np.ndarray | None = None, pose_info: dict | None = None) -> Scan:
+                  units: str = "m", truth_pose: np.ndarray | None = None, pose_info: dict | None = None,
+                  steps: range | None = None) -> Scan:
     """Render a full turn of `mesh` into out_dir/scan_NN/ and write out_dir/truth.ply; `units` is the
     mesh's length unit, recorded in scan.json. With resume, frames on disk with a sound header of the
     right size are kept (frames are written atomically, so a killed run leaves whole frames only).
 
     Multi-pose (core.poses): `mesh` is already turned for this pose; `truth_pose` (truth.ply frame ->
     this pose's frame) goes to scan.json truth.pose, `pose_info` (the nominal rotation) to
-    source.pose; truth.ply is written by pose 0 only."""
+    source.pose; truth.ply is written by pose 0 only.
+
+    A chunk (`steps`, a range of turntable steps, e.g. from `scan --frame-range A:B`) renders only
+    those steps, and writes scan.json and truth.ply only where they are missing (scan.json found is
+    checked as by resume): any process can render any chunk, and the frames are the same bytes as
+    one process's, since each frame depends on its index only."""
     out_dir = Path(out_dir)
     placed, radius, height = place_on_turntable(mesh)
     w, h = image_size(preset)
     geo = build_rig(radius, height, w, h, preset["rig"])
     n = int(preset["capture"].get("frames", 400))
+    todo = chunk_steps(steps, n)
+    chunk = steps is not None
     scan_dir = out_dir / f"scan_{pose_index:02d}"
     (scan_dir / FRAME_DIR).mkdir(parents=True, exist_ok=True)
     lasers = list(geo.lasers or (geo.laser,))
@@ -87,15 +98,16 @@ def simulate_scan(mesh: TriMesh, out_dir, preset: dict, settings: RaycastSetting
                 truth={"mesh": "../truth.ply", "pose": (np.eye(4) if truth_pose is None else truth_pose).tolist()},
                 source={"object": object_name, **({"pose": pose_info} if pose_info else {})}, root=scan_dir)
     check_output(scan, resume)
-    remove_stale_temporaries(scan_dir / FRAME_DIR)
-    if pose_index == 0:
+    if not chunk:  # a chunk leaves other processes' temporaries alone
+        remove_stale_temporaries(scan_dir / FRAME_DIR)
+    if pose_index == 0 and not (chunk and (out_dir / "truth.ply").exists()):
         write_mesh(placed, out_dir / "truth.ply")
-    save_scan(scan, scan_dir)
+    if not (chunk and (scan_dir / SCAN_JSON).exists()):
+        save_scan(scan, scan_dir)
     renderer = RaycastRenderer(placed, scan, settings)
-    prog = Progress(n, "frame", progress_stream, every=max(1, n // 10))
-    steps = [[f for f in frames if f.index % n == i] + (off[i:i + 1] if off else []) for i in range(n)]
-    for step in steps:
-        for fr in step:
+    prog = Progress(len(todo), "frame", progress_stream, every=max(1, len(todo) // 10))
+    for i in todo:
+        for fr in [f for f in frames if f.index % n == i] + (off[i:i + 1] if off else []):
             path = scan.frame_path(fr)
             if not (resume and frame_ok(path, w, h)):
                 on = fr.laser_id is not None

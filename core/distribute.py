@@ -1,0 +1,336 @@
+"""Scans spread over processes and machines: a scan's frames in chunks, rendered by N local
+processes (`scan --jobs N`) or by the workers of a Dask cluster (`scan --scheduler ADDRESS`).
+
+Every task is the project's own command, run in a fresh process (bpy is one per process and not for
+threads), and the result directory is the only thing tasks share (a network folder on a cluster):
+
+- prepare: `scan MESH --out D --frame-range 0:0 [--resume]` checks the mesh, plans the poses, and
+  writes `truth.ply` and every pose's `scan_NN/scan.json`, once;
+- chunk: `scan MESH --out D --pose K --frame-range A:B --resume` renders turntable steps A to B-1
+  of pose K (frames already on disk are reused, frames are written atomically);
+- reconstruct: `scan MESH --out D --resume`, once every chunk of the object is done: every frame
+  is on disk, so this is the one-process scan's reconstruction (per pose, then the merge of the
+  poses) and report, from the same bytes.
+
+The client (this module, in the `scan` process) submits the prepares, then each object's chunks and
+its reconstruction as tasks that depend on those chunks, prints progress (objects and frames done,
+ETA), and writes the batch summary as objects finish (core.batch). A task whose process dies (a
+worker killed, out of memory) is retried, on another worker under Dask; a failing object fails its
+row only, as in the local batch.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import subprocess
+import sys
+import threading
+import time
+import uuid
+from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor
+from concurrent.futures import wait as wait_futures
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .errors import InputError
+
+PARENT_ENV = "TURNTABLE_SCANNER_PARENT_PID"  # a task's process exits when the worker that started it dies
+RETRIES = 2  # a task whose process died is run again (Dask: on another worker), this many times
+CLUSTER_CHUNK_STEPS = 50  # turntable steps per chunk on a cluster (locally: the steps / --jobs)
+OUTPUT_TAIL = 20_000  # characters of a task's stdout and stderr sent back to the client
+_PACKAGE = __name__.rsplit(".", 2)[0]  # turntable_scanner (or bl_ext.<repo>.turntable_scanner in Blender)
+
+
+class TaskDied(RuntimeError):
+    """A task's process ended without one of the command's exit codes (killed by a signal)."""
+
+
+def command_prefix() -> list[str]:
+    """The project's own command in this environment: this Python, the CLI module."""
+    return [sys.executable, "-m", f"{_PACKAGE}.addon.cli"]
+
+
+def run_task(argv: list[str], *after: dict, prefix: list[str] | None = None) -> dict:
+    """Run one task (the command with `argv`) in a fresh process and return its exit code, output
+    and timing. `after`: the results of the tasks it depends on; if one of them failed, this one
+    is not run and returns that result. Exit codes 0-3 are the command's (success, internal error,
+    input error, flagged); any other end (a signal) raises TaskDied, so the task is retried."""
+    for dep in after:
+        if dep["rc"] != 0:
+            return dep
+    env = {**os.environ, PARENT_ENV: str(os.getpid())}
+    t0 = time.perf_counter()
+    proc = subprocess.run([*(prefix or command_prefix()), *argv], capture_output=True, text=True, env=env,
+                          stdin=subprocess.DEVNULL)
+    if proc.returncode not in (0, 1, 2, 3):
+        raise TaskDied(f"`{' '.join(argv[:1] + argv[-6:])}` ended with {proc.returncode}: "
+                       f"{proc.stderr.strip().splitlines()[-1:] or ''}")
+    return {"rc": proc.returncode, "stdout": proc.stdout[-OUTPUT_TAIL:], "stderr": proc.stderr[-OUTPUT_TAIL:],
+            "seconds": round(time.perf_counter() - t0, 3), "host": os.uname().nodename}
+
+
+def watch_parent() -> None:
+    """In a task's process (PARENT_ENV set): exit when the process that started it is gone, so a
+    killed worker leaves no render running (its task is rendered again elsewhere)."""
+    parent = os.environ.get(PARENT_ENV)
+    if not parent or not parent.isdigit():
+        return
+
+    def watch():
+        while os.getppid() == int(parent):
+            time.sleep(0.5)
+        os._exit(137)
+
+    threading.Thread(target=watch, name="watch-parent", daemon=True).start()
+
+
+# ---------------------------------------------------------------- where tasks run
+
+class LocalBackend:
+    """N processes on this machine: a task starts once the tasks it depends on are done."""
+
+    def __init__(self, jobs: int, prefix: list[str] | None = None):
+        self.pool = ThreadPoolExecutor(max_workers=jobs, thread_name_prefix="scan-task")
+        self.prefix = prefix
+        self.where = f"{jobs} local processes"
+
+    def submit(self, argv, after=(), key=None) -> Future:
+        out, after = Future(), list(after)
+        left = [len(after)]
+        lock = threading.Lock()
+
+        def copy(inner):
+            exc = inner.exception()
+            out.set_exception(exc) if exc is not None else out.set_result(inner.result())
+
+        def start():
+            try:
+                deps = [d.result() for d in after]
+            except BaseException as exc:  # noqa: BLE001 - a dependency's failure is this task's
+                out.set_exception(exc)
+                return
+            self.pool.submit(self._run, argv, deps).add_done_callback(copy)
+
+        def dep_done(_):
+            with lock:
+                left[0] -= 1
+                ready = left[0] == 0
+            if ready:
+                start()
+
+        if not after:
+            start()
+        for d in after:
+            d.add_done_callback(dep_done)
+        return out
+
+    def _run(self, argv, deps):
+        for attempt in range(RETRIES + 1):
+            try:
+                return run_task(argv, *deps, prefix=self.prefix)
+            except TaskDied:
+                if attempt == RETRIES:
+                    raise
+
+    def wait(self, futures):
+        return wait_futures(futures, return_when=FIRST_COMPLETED)[0]
+
+    def close(self):
+        self.pool.shutdown(wait=False, cancel_futures=True)
+
+
+class DaskBackend:
+    """A Dask cluster: `tcp://HOST:PORT` or `tls://HOST:PORT` (a running scheduler), or `local:N`
+    (a LocalCluster of N single-thread worker processes on 127.0.0.1, for a quick try)."""
+
+    def __init__(self, address: str, security=None):
+        from distributed import Client, LocalCluster
+        self.cluster = None
+        if address.startswith("local:"):
+            n = address.split(":", 1)[1]
+            if not n.isdigit() or int(n) < 1:
+                raise InputError(f"'{address}': expected local:N with N >= 1 worker processes", "--scheduler")
+            tls = security is not None and security.require_encryption
+            self.cluster = LocalCluster(n_workers=int(n), threads_per_worker=1, processes=True, host="127.0.0.1",
+                                        dashboard_address="127.0.0.1:0", protocol="tls://" if tls else "tcp://",
+                                        security=security)
+            self.client = Client(self.cluster, security=security)
+        else:
+            if "://" not in address:
+                raise InputError(f"'{address}': expected tcp://HOST:PORT, tls://HOST:PORT or local:N", "--scheduler")
+            try:
+                self.client = Client(address, security=security, timeout=30)
+            except OSError as exc:
+                raise InputError(f"cannot reach the Dask scheduler ({exc})", address, "--scheduler") from None
+        self.where = f"Dask scheduler {self.client.scheduler.address}"
+
+    @property
+    def dashboard(self) -> str | None:
+        try:
+            return self.client.dashboard_link
+        except (KeyError, AttributeError):  # no dashboard: the scheduler lacks bokeh
+            return None
+
+    def submit(self, argv, after=(), key=None):
+        return self.client.submit(run_task, list(argv), *after, key=key, retries=RETRIES, pure=False)
+
+    def wait(self, futures):
+        from distributed import wait
+        return wait(futures, return_when="FIRST_COMPLETED").done
+
+    def close(self):
+        self.client.close()
+        if self.cluster is not None:
+            self.cluster.close()
+
+
+def dask_security(address: str, ca_file=None, cert=None, key=None):
+    """distributed.Security for the client: TLS with the given CA, certificate and key, or, where
+    none is given, Dask's own configuration (DASK_DISTRIBUTED__COMM__TLS__CA_FILE,
+    DASK_DISTRIBUTED__COMM__TLS__CLIENT__CERT, DASK_DISTRIBUTED__COMM__TLS__CLIENT__KEY)."""
+    from distributed.security import Security
+    if ca_file or cert or key:
+        missing = [n for n, v in (("--tls-ca-file", ca_file), ("--tls-cert", cert), ("--tls-key", key)) if not v]
+        if missing:
+            raise InputError(f"TLS needs a CA file, a certificate and its key; missing {', '.join(missing)}", "--scheduler")
+        for p in (ca_file, cert, key):
+            if not Path(p).is_file():
+                raise InputError("not found", p)
+        files = {"tls_ca_file": str(ca_file)}
+        for role in ("client", "scheduler", "worker"):  # a local:N cluster's own processes use them too
+            files.update({f"tls_{role}_cert": str(cert), f"tls_{role}_key": str(key)})
+        return Security(**files, require_encryption=True)
+    sec = Security()
+    if address.startswith("tls://") and not (sec.tls_ca_file and sec.tls_client_cert):
+        raise InputError("a tls:// scheduler needs a CA file and this client's certificate and key: --tls-ca-file, "
+                         "--tls-cert, --tls-key (or DASK_DISTRIBUTED__COMM__TLS__CA_FILE, ...__CLIENT__CERT, "
+                         "...__CLIENT__KEY)", address, "--scheduler")
+    return sec
+
+
+# ---------------------------------------------------------------- the client
+
+@dataclass
+class _Object:
+    index: int
+    name: str
+    spec: str  # as given (the summary's input)
+    path: str  # as the tasks get it (absolute)
+    out: Path
+    started: float = field(default_factory=time.perf_counter)
+    poses: int = 1
+    chunks_left: int = 0
+    result: dict | None = None  # the task result that ended the object (its reconstruction, or the failure)
+    reason: str | None = None  # why the object failed (None: it did not)
+
+
+def failure_reason(result: dict | None, exc: BaseException | None = None) -> str | None:
+    """The batch summary's reason for a failed task, worded as the local batch words it; None when
+    the task succeeded or was flagged."""
+    if exc is not None:
+        return f"internal error: {type(exc).__name__}: {exc}"
+    if result["rc"] in (0, 3):
+        return None
+    err = result["stderr"]
+    for tag, kind in (("turntable-scanner: error: ", "input error"), ("turntable-scanner: internal error: ", "internal error")):
+        at = err.rfind(tag)
+        if at >= 0:
+            text = err[at + len(tag):].strip().removesuffix("(rerun with --debug for the traceback)").strip()
+            return f"{kind}: {text}"
+    return f"internal error: exit {result['rc']}: {err.strip()[-500:]}"
+
+
+def _steps(n: int, per_chunk: int) -> list[range]:
+    return [range(a, min(n, a + per_chunk)) for a in range(0, n, per_chunk)]
+
+
+def spread_scan(objects, out_dir, batch: bool, scan_argv: list[str], steps_per_pose: int, backend,
+                chunk_steps: int | None = None, resume: bool = False, reconstruct: bool = True,
+                stream=None, on_done=None) -> list[_Object]:
+    """Scan `objects` ((name, spec) pairs; into out_dir/NAME for a batch, out_dir for one) as tasks on
+    `backend`. `scan_argv`: the scan command's own options, passed to every task. `on_done(obj,
+    finished)` is called as each object finishes (the batch summary); returns the objects."""
+    out_dir = Path(out_dir)
+    stream = stream or sys.stderr
+    per_chunk = max(1, chunk_steps or steps_per_pose)
+    t0 = time.perf_counter()
+    objs = [_Object(i, name, spec, spec if spec.lower() == "suzanne" else str(Path(spec).resolve()),
+                    (out_dir / name if batch else out_dir).resolve()) for i, (name, spec) in enumerate(objects)]
+    finished: list[_Object] = []
+    frames = {"done": 0, "total": len(objs) * steps_per_pose}
+    tasks = {}
+
+    def submit(kind, obj, extra, after=(), size=0):
+        argv = [*scan_argv, obj.path, "--out", str(obj.out), *extra]
+        f = backend.submit(argv, after, key=f"{kind}-{obj.name}-{uuid.uuid4().hex[:8]}")
+        tasks[f] = (kind, obj, size)
+        return f
+
+    def progress():
+        el = time.perf_counter() - t0
+        eta = ""
+        if frames["done"]:
+            left = el / frames["done"] * (frames["total"] - frames["done"])
+            eta = f", ETA {_clock(left)}"
+        print(f"[{_clock(el)}] objects {len(finished)}/{len(objs)} done, frames {frames['done']}/{frames['total']} "
+              f"rendered{eta}", file=stream, flush=True)
+
+    def finish(obj, result=None, reason=None):
+        obj.result, obj.reason = result, reason
+        finished.append(obj)
+        if on_done is not None:
+            on_done(obj, finished)
+        progress()
+
+    for obj in objs:
+        submit("prepare", obj, ["--frame-range", "0:0", *(["--resume"] if resume else [])])
+    try:
+        while tasks:
+            for f in backend.wait(list(tasks)):
+                kind, obj, size = tasks.pop(f)
+                exc = f.exception()
+                result = None if exc is not None else f.result()
+                reason = failure_reason(result, exc)
+                if kind == "prepare":
+                    if reason:
+                        frames["total"] -= steps_per_pose
+                        finish(obj, result, reason)
+                        continue
+                    obj.poses = len(list(obj.out.glob("scan_*/scan.json")))
+                    frames["total"] += (obj.poses - 1) * steps_per_pose
+                    chunks = [submit("chunk", obj, ["--pose", str(k), "--frame-range", f"{r.start}:{r.stop}",
+                                                    "--resume"], size=len(r))
+                              for k in range(obj.poses) for r in _steps(steps_per_pose, per_chunk)]
+                    obj.chunks_left = len(chunks)
+                    if reconstruct:
+                        submit("reconstruct", obj, ["--resume"], after=chunks)
+                elif kind == "chunk":
+                    obj.chunks_left -= 1
+                    if not reason:
+                        frames["done"] += size
+                    if obj in finished:
+                        continue
+                    if reason and not reconstruct:
+                        finish(obj, result, reason)
+                    elif not reconstruct and obj.chunks_left == 0:
+                        finish(obj, result)
+                    else:
+                        progress()
+                elif kind == "reconstruct":
+                    finish(obj, result, reason)
+    finally:
+        for f in tasks:
+            f.cancel()
+    return objs
+
+
+def _clock(seconds: float) -> str:
+    s = int(round(seconds))
+    return f"{s // 3600}:{s // 60 % 60:02d}:{s % 60:02d}" if s >= 3600 else f"{s // 60}:{s % 60:02d}"
+
+
+def default_chunk_steps(steps_per_pose: int, jobs: int | None) -> int:
+    """Locally, one chunk per process and pose (shader compilation once per process and pose); on
+    a cluster, CLUSTER_CHUNK_STEPS (a dead worker loses little, work spreads over many machines)."""
+    return math.ceil(steps_per_pose / jobs) if jobs else CLUSTER_CHUNK_STEPS
