@@ -119,6 +119,7 @@ class ScanJob:
             rigmod.set_laser(True)
             if not tmp.exists():
                 raise RuntimeError(f"Blender rendered frame {frame.index} but wrote no file {tmp}")
+            _fixed_timestamp(tmp)
             os.replace(tmp, path)
         self.render_seconds.append(time.perf_counter() - t0)
         return True
@@ -272,6 +273,19 @@ class ObjectScan:
                                     extra={**(extra or {}), "capture": {"engine": self.scene.render.engine,
                                                                         "poses": capture}},
                                     registration=registration)
+
+
+FRAME_DATETIME = "2000:01:01 00:00:00"
+
+
+def _fixed_timestamp(path: Path) -> None:
+    """Blender stamps each TIFF with the time it was written (tag DateTime): overwritten in place with
+    a fixed time, so the same frame rendered by any process, at any time, is the same bytes."""
+    import tifffile
+    with tifffile.TiffFile(path, mode="r+") as tif:
+        tag = tif.pages[0].tags.get("DateTime")
+        if tag is not None and len(str(tag.value)) == len(FRAME_DATETIME):
+            tag.overwrite(FRAME_DATETIME)
 
 
 def _turntable_home() -> None:

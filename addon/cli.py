@@ -368,7 +368,7 @@ def _spread(args, objects, batch: bool, preset: dict) -> int:
     if batch:
         return _batch_done(rows, args.out)
     obj = objs[0]
-    if obj.result is not None:
+    if obj.result is not None and not args.no_reconstruct:
         print(obj.result["stdout"], end="")
         for line in obj.result["stderr"].splitlines():
             if line.startswith(("turntable-scanner: warning", "turntable-scanner: flagged", "turntable-scanner: error",

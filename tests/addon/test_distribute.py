@@ -26,8 +26,10 @@ NOT_COMPARED = ("created", "timings_s", "truth")  # wall-clock time, measured du
 COMPARED = ("truth.ply", "cloud.ply", "cloud.pcd", "mesh.ply", "mesh.obj", "mesh.stl")
 
 
-def _report(d: Path) -> dict:
+def _report(d: Path, same_input_path: bool = True) -> dict:
     r = json.loads((d / "report.json").read_text())
+    if not same_input_path:
+        r["input"].pop("file")
     return {k: v for k, v in r.items() if k not in NOT_COMPARED}
 
 
@@ -35,7 +37,7 @@ def _frames(d: Path) -> dict:
     return {str(p.relative_to(d)): p.read_bytes() for p in sorted(d.glob("scan_*/frames/*"))}
 
 
-def _assert_same_object(a: Path, b: Path):
+def _assert_same_object(a: Path, b: Path, same_input_path: bool = True):
     for name in COMPARED:
         assert (a / name).read_bytes() == (b / name).read_bytes(), (b, name)
     for s in sorted(p.relative_to(a) for p in a.glob("scan_*/scan.json")):
@@ -43,7 +45,7 @@ def _assert_same_object(a: Path, b: Path):
     fa, fb = _frames(a), _frames(b)
     assert sorted(fa) == sorted(fb) and all(fa[k] == fb[k] for k in fa), b
     assert not list(b.glob("scan_*/frames/.*")), "temporary files left"
-    assert _report(a) == _report(b)
+    assert _report(a, same_input_path) == _report(b, same_input_path)
 
 
 def _assert_same_batch(a: Path, b: Path):
@@ -65,6 +67,21 @@ def test_jobs_2_gives_the_frames_and_mesh_of_jobs_1(tmp_path, capsys):
     assert rc1 == rc2 and rc1 in (cli.EXIT_OK, cli.EXIT_FLAGGED), err
     assert "2 local processes" in err and "frames 48/48 rendered" in err and "ETA" in err
     _assert_same_object(tmp_path / "one", tmp_path / "two")
+
+
+@pytest.mark.render
+def test_blender_chunks_are_the_frames_of_one_process(tmp_path, capsys):
+    """Cycles: frames rendered by two processes are the bytes one process writes (Blender's TIFF
+    time stamp is fixed)."""
+    args = ["suzanne", "--preset", "quick", "--frames", "4", "--resolution", "10", "--engine", "cycles",
+            "--no-reconstruct"]
+    assert cli.run(["scan", *args, "--out", str(tmp_path / "one")]) == cli.EXIT_OK
+    assert cli.run(["scan", *args, "--out", str(tmp_path / "two"), "--jobs", "2"]) == cli.EXIT_OK
+    assert "frames 4/4 rendered" in capsys.readouterr().err
+    one, two = _frames(tmp_path / "one"), _frames(tmp_path / "two")
+    assert len(one) == 4 and one == two
+    for name in ("truth.ply", "scan_00/scan.json"):
+        assert (tmp_path / "one" / name).read_bytes() == (tmp_path / "two" / name).read_bytes()
 
 
 def test_a_chunk_renders_its_frames_only(tmp_path, capsys):
@@ -208,6 +225,8 @@ def test_dask_batch_equals_the_local_batch_even_when_a_worker_is_killed(collecti
 
 def _certificates(d: Path) -> dict:
     """A throw-away CA and one certificate it signed (for 127.0.0.1), made with the openssl binary."""
+    d.mkdir()
+
     def ssl(*args):
         subprocess.run(["openssl", *args], cwd=d, check=True, capture_output=True)
     ssl("req", "-x509", "-newkey", "rsa:2048", "-nodes", "-keyout", "ca.key", "-out", "ca.pem", "-days", "1",
@@ -219,21 +238,38 @@ def _certificates(d: Path) -> dict:
     return {"ca": str(d / "ca.pem"), "cert": str(d / "node.pem"), "key": str(d / "node.key")}
 
 
-def test_dask_batch_over_tls(collection, tmp_path):
-    folder, local, local_rc = collection
-    certs = _certificates(tmp_path)
+def test_dask_batch_over_tls(collection, tmp_path, capsys):
+    """A TLS cluster (throw-away CA and certificate): a client with the certificate scans a batch
+    (one object of the collection, to keep the test short) to the local batch's files; a client
+    without one is refused before anything is submitted, one with another CA's cannot connect."""
+    folder, local, _ = collection
+    certs = _certificates(tmp_path / "certs")
     cluster = Cluster(tmp_path, n_workers=2, tls=certs)
     try:
+        one = tmp_path / "one"
+        one.mkdir()
+        shutil.copy(folder / OBJECTS[1], one)
+        assert cli.run(["scan", str(one), "--out", str(tmp_path / "refused"), *TINY,
+                        "--scheduler", cluster.address]) == cli.EXIT_INPUT
+        assert "--tls-ca-file" in capsys.readouterr().err
+        other = _certificates(tmp_path / "other")
+        from distributed import Client
+        from turntable_scanner.core.distribute import dask_security
+        with pytest.raises((OSError, TimeoutError)):
+            Client(cluster.address, security=dask_security(cluster.address, other["ca"], other["cert"], other["key"]),
+                   timeout=5)
         out = tmp_path / "tls"
         tls = ["--tls-ca-file", certs["ca"], "--tls-cert", certs["cert"], "--tls-key", certs["key"]]
-        # without the client's certificate the scheduler is not reachable: nothing runs
-        refused = subprocess.run(_client_command(folder, tmp_path / "refused", cluster.address), capture_output=True,
-                                 text=True, timeout=120)
-        assert refused.returncode == cli.EXIT_INPUT and "--tls-ca-file" in refused.stderr
-        done = subprocess.run(_client_command(folder, out, cluster.address, tls), capture_output=True, text=True,
+        done = subprocess.run(_client_command(one, out, cluster.address, tls), capture_output=True, text=True,
                               timeout=240)
-        assert done.returncode == local_rc, done.stderr + cluster.logs()
-        assert "on Dask scheduler tls://127.0.0.1" in done.stderr
-        _assert_same_batch(local, out)
+        local_row = next(r for r in json.loads((local / "summary.json").read_text())["rows"]
+                         if r["object"] == Path(OBJECTS[1]).stem)
+        assert done.returncode == (cli.EXIT_OK if local_row["status"] == "ok" else cli.EXIT_FLAGGED), \
+            done.stderr + cluster.logs()
+        assert "1 object(s) on Dask scheduler tls://127.0.0.1" in done.stderr
+        row = json.loads((out / "summary.json").read_text())["rows"][0]
+        assert {k: v for k, v in row.items() if k not in ("seconds", "input")} == \
+            {k: v for k, v in local_row.items() if k not in ("seconds", "input")}
+        _assert_same_object(local / row["object"], out / row["object"], same_input_path=False)
     finally:
         cluster.stop()
