@@ -278,7 +278,8 @@ def _done(report: dict, out: Path, csv_path) -> int:
 
 def _scan(args) -> int:
     """`scan`: one mesh into --out, or a batch (a folder, several meshes): one folder per object."""
-    from ..core.batch import list_objects, run_batch, summary_markdown
+    from ..core.batch import list_objects, run_batch
+    from ..core.errors import InputError
     from ..core.validate import check_output_dir
     objects, folders, batch = list_objects(args.mesh)
     chunk = args.pose is not None or args.frame_range is not None
@@ -514,6 +515,8 @@ def _bench(args) -> int:
 
 def blender_command(argv) -> int:
     """Handler for `blender --command turntable_scanner ...` (bpy.utils.register_cli_command)."""
+    from ..core.distribute import watch_parent
+    watch_parent()
     return run(list(argv))
 
 

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 import os
+import socket
 import subprocess
 import sys
 import threading
@@ -67,7 +68,7 @@ def run_task(argv: list[str], *after: dict, prefix: list[str] | None = None) -> 
         raise TaskDied(f"`{' '.join(argv[:1] + argv[-6:])}` ended with {proc.returncode}: "
                        f"{proc.stderr.strip().splitlines()[-1:] or ''}")
     return {"rc": proc.returncode, "stdout": proc.stdout[-OUTPUT_TAIL:], "stderr": proc.stderr[-OUTPUT_TAIL:],
-            "seconds": round(time.perf_counter() - t0, 3), "host": os.uname().nodename}
+            "seconds": round(time.perf_counter() - t0, 3), "host": socket.gethostname()}
 
 
 def watch_parent() -> None:

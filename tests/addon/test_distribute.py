@@ -101,6 +101,12 @@ def test_a_chunk_renders_its_frames_only(tmp_path, capsys):
     assert "1 pose(s)" in capsys.readouterr().err
     assert cli.run(["scan", mesh, *TINY, "--out", str(out), "--frame-range", "2-4"]) == cli.EXIT_INPUT
     assert cli.run(["scan", mesh, mesh, *TINY, "--out", str(out), "--frame-range", "0:2"]) == cli.EXIT_INPUT
+    assert cli.run(["scan", mesh, *TINY, "--out", str(out), "--frame-range", "0:2", "--jobs", "2"]) == cli.EXIT_INPUT
+    capsys.readouterr()
+    for bad in (["--jobs", "0"], ["--scheduler", "local:0"], ["--scheduler", "HOST:8786"],
+                ["--scheduler", "tls://127.0.0.1:1"]):
+        assert cli.run(["scan", mesh, *TINY, "--out", str(tmp_path / "bad"), *bad]) == cli.EXIT_INPUT, bad
+        assert "--jobs" in capsys.readouterr().err or bad[0] == "--scheduler"
 
 
 # ---------------------------------------------------------------- a real Dask cluster on 127.0.0.1
