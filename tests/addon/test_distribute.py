@@ -60,12 +60,12 @@ def _assert_same_batch(a: Path, b: Path):
 def test_jobs_2_gives_the_frames_and_mesh_of_jobs_1(tmp_path, capsys):
     """One object in two poses, its frames rendered in chunks by two processes."""
     mesh = str(MESHES / OBJECTS[0])
-    args = [mesh, *TINY, "--up", "+Y", "--poses", "2"]
+    args = [mesh, *TINY, "--frames", "16", "--up", "+Y", "--poses", "2"]
     rc1 = cli.run(["scan", *args, "--out", str(tmp_path / "one")])
-    rc2 = cli.run(["scan", *args, "--out", str(tmp_path / "two"), "--jobs", "2", "--chunk-frames", "10"])
+    rc2 = cli.run(["scan", *args, "--out", str(tmp_path / "two"), "--jobs", "2"])  # 2 chunks a pose
     err = capsys.readouterr().err
     assert rc1 == rc2 and rc1 in (cli.EXIT_OK, cli.EXIT_FLAGGED), err
-    assert "2 local processes" in err and "frames 48/48 rendered" in err and "ETA" in err
+    assert "2 local processes" in err and "frames 32/32 rendered" in err and "ETA" in err
     _assert_same_object(tmp_path / "one", tmp_path / "two")
 
 
@@ -185,7 +185,7 @@ class Cluster:
 
 def _client_command(folder: Path, out: Path, scheduler: str, extra=()) -> list[str]:
     return [sys.executable, "-m", "turntable_scanner.addon.cli", "scan", str(folder), "--out", str(out), *TINY,
-            "--scheduler", scheduler, "--chunk-frames", "12", *extra]
+            "--scheduler", scheduler, *extra]  # one chunk a pose (the default, 50 steps): fewer processes
 
 
 @pytest.fixture(scope="module")
