@@ -17,7 +17,7 @@ setup-compat:
 
 demo: setup
 	rm -rf out/demo
-	$(BIN)/turntable-scanner scan suzanne --out out/demo --preset demo --poses auto --heatmap
+	$(BIN)/turntable-scanner scan suzanne --out out/demo --preset demo --heatmap
 
 test: setup
 	@$(BIN)/python -m pytest; rc=$$?; \
