@@ -126,7 +126,7 @@ def reconstruct_poses(scan_dirs, preset: dict, out_dir, truth_path=None, progres
         method_note = None
         if opts["mode"] == "nominal" and prior is None:
             method_note = "scan.json has no source.pose.nominal_rotation: global registration"
-        pcs = [reg.PoseCloud(c.points, n) for c, n in zip(clouds, normals)]
+        pcs = [reg.PoseCloud(c.points, n, c.frame) for c, n in zip(clouds, normals)]
         if opts["mode"] == "report2020":
             aligns, graph = reg.register_poses_report2020(pcs, int(opts["seed"]))
         else:
@@ -138,7 +138,7 @@ def reconstruct_poses(scan_dirs, preset: dict, out_dir, truth_path=None, progres
         t_src, t_ref = (scan.truth or {}).get("pose"), (scans[0].truth or {}).get("pose")
         if t_src is not None and t_ref is not None:
             entry.update(reg.pose_errors(a.transform, np.asarray(t_src, float), np.asarray(t_ref, float),
-                                         c.points.mean(0), L))
+                                         c.points.mean(0), L, a.symmetry))
         poses.append(entry)
     excluded = [p["scan"] for p in poses if p["status"] in ("ambiguous", "failed")]
     registration_report = {"mode": opts["mode"], "seed": int(opts["seed"]), "strict": bool(opts["strict"]),

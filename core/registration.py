@@ -6,9 +6,15 @@
   RANSAC over correspondence triples (numpy, seeded: the same seed gives the same hypotheses).
 - Refinement: multi-scale point-to-plane ICP (Gauss-Newton on scipy k-d tree correspondences,
   single-threaded and so bit-reproducible; Open3D's registration_icp sums in threads).
-- Validation: fitness (overlap), inlier RMSE, and the consistency of the refined hypotheses: two that
-  differ by more than AMBIGUOUS_DEG yet fit about as well make the alignment AMBIGUOUS. Ambiguous or
-  failed poses are left out of the merge (or the run stops, `strict`).
+- Validation relative to the data: fitness (overlap) and the point-to-plane RMSE against what the
+  clouds' own sampling and noise allow (`PoseCloud.noise`: the RMSE between a cloud's even- and
+  odd-frame stripes, measured exactly as the alignment's RMSE); and the consistency of the refined
+  hypotheses: those that fit about as well as the best are compared by the surface they place
+  (`surface_difference`). Where they place the same surface (a body of revolution, a ribbed vase,
+  a cylinder turned over) they are equivalent alignments of a symmetric object: the pose is `ok`,
+  reported `symmetric`, and the one with the lowest RMSE is kept. Where the surfaces differ (a
+  small feature lands elsewhere) the alignment is AMBIGUOUS. Ambiguous or failed poses are left
+  out of the merge (or the run stops, `strict`).
 - Three or more poses: an Open3D pose graph (edges to the reference certain, edges between the other
   poses uncertain loop closures), globally optimised with Levenberg-Marquardt.
 - register_poses_report2020: the 2020 report's registration for the report-2020 baseline (Open3D's
@@ -30,11 +36,19 @@ from scipy.spatial import cKDTree
 ICP_LEVELS = ((0.04, 0.12, 40, 1e-4), (0.02, 0.06, 40, 1e-4), (0.01, 0.03, 40, 1e-4), (0.004, 0.012, 12, 1e-5))
 FINAL_DISTANCE = 0.012  # fitness and RMSE are measured at this distance (fraction of L)
 MIN_FITNESS = 0.25
-MAX_RMSE = 0.003  # fraction of L (point-to-plane)
+# a pose fails when its RMSE exceeds this multiple of the RMSE two independent samplings of the same
+# surface have (PoseCloud.noise of both clouds): noise, sampling and fine detail set what a good RMSE is
+RMSE_NOISE_FACTOR = 3.0
 AMBIGUOUS_DEG = 5.0  # hypotheses farther apart than this are distinct
 AMBIGUOUS_FITNESS = 0.9  # a distinct runner-up with at least this fraction of the best fitness...
-AMBIGUOUS_RMSE = 1.25  # ...and at most this multiple of its RMSE (or this much more, as a
-AMBIGUOUS_RMSE_SLACK = 0.0005  # fraction of L: both at the noise level) makes the alignment ambiguous
+AMBIGUOUS_RMSE = 1.25  # ...and at most this multiple of its RMSE (or the clouds' noise more) fits about as well
+# surface_difference: two placements of a cloud give different surfaces when the median distance
+# between them over a point's SAME_K neighbours exceeds SAME_FACTOR x the larger of the best RMSE and
+# the noise, on at least SAME_K points (a patch, not a speck), where they overlap (SAME_OVERLAP x the
+# final correspondence distance: a feature that lands on plain surface is farther than that distance)
+SAME_K = 16
+SAME_FACTOR = 3.0
+SAME_OVERLAP = 2.0
 # a hypothesis whose fitness one level before the finest is under this fraction of the best one's is
 # not refined at the finest level (it cannot become the best, nor ambiguous: AMBIGUOUS_FITNESS)
 PRUNE_FITNESS = 0.75
@@ -49,7 +63,25 @@ RANSAC_HYPOTHESES = 6
 class PoseCloud:
     points: np.ndarray
     normals: np.ndarray
+    frame: np.ndarray | None = None  # frame index of each point (None: halves by point order)
     _down: dict = field(default_factory=dict, repr=False, compare=False)
+
+    def noise(self, L: float) -> float:
+        """The point-to-plane RMSE between this cloud's even- and odd-frame stripes, downsampled
+        and measured as an alignment's RMSE is (finest ICP voxel, FINAL_DISTANCE): what a perfect
+        alignment of two independent samplings of this surface scores (sensor noise, the gap between
+        neighbouring stripes and the surface's own detail). Computed once per L."""
+        key = ("noise", L)
+        if key not in self._down:
+            half = (self.frame if self.frame is not None else np.arange(len(self.points))) % 2 == 0
+            voxel = ICP_LEVELS[-1][0] * L
+            a, _ = voxel_down(self.points[half], self.normals[half], voxel)
+            b, bn = voxel_down(self.points[~half], self.normals[~half], voxel)
+            if len(a) < 6 or len(b) < 6:
+                self._down[key] = 0.0
+            else:
+                self._down[key] = fit_quality(a, cKDTree(b), bn, np.eye(4), FINAL_DISTANCE * L)[1]
+        return self._down[key]
 
     def down(self, voxel: float) -> tuple[np.ndarray, np.ndarray]:
         """voxel_down of this cloud, computed once per voxel size (every pair and the pose graph
@@ -68,11 +100,15 @@ class Alignment:
     status: str  # ok, ambiguous, failed, reference
     message: str = ""
     hypotheses: list = field(default_factory=list)  # refined distinct hypotheses, best first
+    noise: float = 0.0  # the RMSE two independent samplings of the surface have (PoseCloud.noise)
+    symmetry: dict | None = None  # equivalent alignments: their count, axis, centre and order (0: any turn)
 
     def as_dict(self, L: float) -> dict:
         return {"status": self.status, "method": self.method, "fitness": self.fitness, "rmse": self.rmse,
-                "rmse_pct_L": 100.0 * self.rmse / L if L else None, "message": self.message,
-                "transform": self.transform.tolist(), "hypotheses": self.hypotheses}
+                "rmse_pct_L": 100.0 * self.rmse / L if L else None,
+                "noise_pct_L": 100.0 * self.noise / L if L else None, "message": self.message,
+                "transform": self.transform.tolist(), "hypotheses": self.hypotheses,
+                **({"symmetry": self.symmetry} if self.symmetry else {})}
 
 
 def longest_axis(points: np.ndarray) -> float:
@@ -290,21 +326,168 @@ def register_pair(src: PoseCloud, tgt: PoseCloud, nominal: np.ndarray | None = N
     for h in refined:
         if all(rotation_angle_deg(h[0][:3, :3].T @ d[0][:3, :3]) > AMBIGUOUS_DEG for d in distinct):
             distinct.append(h)
+    return validate(distinct, src, tgt, refiner, L, method)
+
+
+def surface_difference(points: np.ndarray, normals: np.ndarray, m_a: np.ndarray, m_b: np.ndarray,
+                       overlap: float) -> np.ndarray:
+    """Per point of the cloud placed by m_b: the median over its SAME_K neighbours of the distance
+    to the surface the same cloud placed by m_a gives (the tangent plane of the nearest point within
+    `overlap`; nan where there is none). Two equivalent alignments of a symmetric object give zero
+    (to the noise), a feature that lands where the other placement has none gives its height."""
+    ra, rb = m_a[:3, :3], m_b[:3, :3]
+    pa, na, pb = apply(m_a, points), normals @ ra.T, apply(m_b, points)
+    d, j = cKDTree(pa).query(pb, distance_upper_bound=overlap, workers=_workers(len(pb)))
+    ok = np.isfinite(d)
+    r = np.full(len(pb), np.nan)
+    r[ok] = np.abs(np.einsum("ij,ij->i", pb[ok] - pa[j[ok]], na[j[ok]]))
+    _, nb = cKDTree(pb).query(pb, k=min(SAME_K, len(pb)), workers=_workers(len(pb)))
+    local = r[nb]
+    enough = np.isfinite(local).sum(1) >= SAME_K // 2
+    out = np.full(len(pb), np.nan)
+    if enough.any():
+        out[enough] = np.nanmedian(local[enough], axis=1)
+    return out
+
+
+def compare_placements(src: PoseCloud, tgt: PoseCloud, m_a: np.ndarray, m_b: np.ndarray, tol: float, L: float) -> tuple[str, float]:
+    """Whether the source cloud placed by m_a and by m_b gives the same surface within `tol`, both
+    ways, on the cloud at the finest ICP voxel; where it does not, which placement the reference
+    confirms there. Returns (verdict, the largest local difference found): 'same'; 'a' or 'b' when
+    only that placement fits the reference (to `tol`, at the median) where the two differ (a small
+    feature breaking a near symmetry decides); 'different' when the reference confirms both or
+    neither (it does not see what tells them apart)."""
+    p, n = src.down(ICP_LEVELS[-1][0] * L)
+    overlap = SAME_OVERLAP * FINAL_DISTANCE * L
+    worst, differ = 0.0, np.zeros(len(p), bool)
+    for x, y in ((m_a, m_b), (m_b, m_a)):
+        diff = surface_difference(p, n, x, y, overlap)
+        big = np.isfinite(diff) & (diff > tol)
+        if big.sum() >= SAME_K:
+            differ |= big
+        fin = diff[np.isfinite(diff)]
+        if len(fin) < MIN_FITNESS * len(p):  # too little overlap to compare: not shown to be the same
+            return "different", float("inf")
+        if len(fin):
+            worst = max(worst, float(np.sort(fin)[-min(SAME_K, len(fin))]))  # the SAME_K-th largest
+    if not differ.any():
+        return "same", worst
+    tgt_p, tgt_n = tgt.down(ICP_LEVELS[-1][0] * L)
+    tree = cKDTree(tgt_p)
+    fits = []
+    for m in (m_a, m_b):  # the differing points' distance to the reference surface under each placement
+        q = apply(m, p[differ])
+        d, j = tree.query(q, distance_upper_bound=overlap, workers=_workers(len(q)))
+        ok = np.isfinite(d)
+        r = np.abs(np.einsum("ij,ij->i", q[ok] - tgt_p[j[ok]], tgt_n[j[ok]]))
+        fits.append(ok.sum() >= SAME_K and float(np.median(np.concatenate([r, np.full((~ok).sum(), np.inf)]))) <= tol)
+    verdict = "a" if fits[0] and not fits[1] else "b" if fits[1] and not fits[0] else "different"
+    return verdict, worst
+
+
+def validate(distinct: list, src: PoseCloud, tgt: PoseCloud, refiner: "Refiner", L: float, method: str) -> "Alignment":
+    """The validated alignment from the refined distinct hypotheses (transform, fitness, RMSE),
+    sorted best fitness first. Limits from the data: the RMSE against the clouds' own noise. The
+    hypotheses that fit about as well as the best are compared by the surface they place: the same
+    surface (a symmetry) makes them equivalent (the pose is ok, the lowest RMSE kept); different
+    surfaces are decided by the reference where they differ (a small feature), else the pose is
+    ambiguous."""
+    noise = float(np.sqrt(0.5 * (src.noise(L) ** 2 + tgt.noise(L) ** 2)))
     best = distinct[0]
+    pool = [best] + [h for h in distinct[1:] if h[1] >= AMBIGUOUS_FITNESS * best[1]
+                     and h[2] <= max(AMBIGUOUS_RMSE * best[2], best[2] + noise)]
+    tol = SAME_FACTOR * max(best[2], noise)
+    decided = []  # (loser, winner, largest difference): hypotheses a feature ruled out
+    while True:  # each pass compares the pool's first with the rest; a loser leaves the pool
+        ref, equivalent, different = pool[0], [pool[0]], []
+        for h in pool[1:]:
+            verdict, worst = compare_placements(src, tgt, ref[0], h[0], tol, L)
+            if verdict == "same":
+                equivalent.append(h)
+            elif verdict == "a":
+                decided.append((h, ref, worst))
+            elif verdict == "b":
+                decided.append((ref, h, worst))
+                break
+            else:
+                different.append((h, worst))
+        else:
+            break
+        pool = [h for h in pool if not any(h is d[0] for d in decided)]
+        pool.sort(key=lambda h: h is not decided[-1][1])  # the winner first
+    chosen = min(equivalent, key=lambda h: h[2])  # the same surface: the lowest RMSE is the best converged
+    ruled_out = {id(h[0]) for h in decided}
     hyps = [{"fitness": h[1], "rmse_pct_L": 100.0 * h[2] / L,
-             "rotation_from_best_deg": rotation_angle_deg(best[0][:3, :3].T @ h[0][:3, :3])} for h in distinct]
-    a = Alignment(best[0], best[1], best[2], method, "ok", hypotheses=hyps)
-    if best[1] < MIN_FITNESS or best[2] > MAX_RMSE * L:
+             "rotation_from_best_deg": rotation_angle_deg(chosen[0][:3, :3].T @ h[0][:3, :3]),
+             "equivalent": any(h is e for e in equivalent), "chosen": h is chosen,
+             "ruled_out_by_feature": id(h) in ruled_out} for h in distinct]
+    a = Alignment(chosen[0], chosen[1], chosen[2], method, "ok", hypotheses=hyps, noise=noise)
+    limit = RMSE_NOISE_FACTOR * noise
+    if chosen[1] < MIN_FITNESS or chosen[2] > limit:
         a.status = "failed"
-        a.message = (f"best fitness {best[1]:.3f} (needs {MIN_FITNESS}) and RMSE {100 * best[2] / L:.3f} % of L "
-                     f"(at most {100 * MAX_RMSE} %)")
-    elif (len(distinct) > 1 and distinct[1][1] >= AMBIGUOUS_FITNESS * best[1]
-          and distinct[1][2] <= max(AMBIGUOUS_RMSE * best[2], best[2] + AMBIGUOUS_RMSE_SLACK * L)):
+        a.message = (f"fitness {chosen[1]:.3f} (needs {MIN_FITNESS}) and RMSE {100 * chosen[2] / L:.3f} % of L (at "
+                     f"most {RMSE_NOISE_FACTOR:g} x the clouds' own {100 * noise / L:.3f} % of L between "
+                     f"neighbouring stripes: {100 * limit / L:.3f} %)")
+    elif different:
+        (h, worst) = different[0]
         a.status = "ambiguous"
-        a.message = (f"two alignments {hyps[1]['rotation_from_best_deg']:.1f} degrees apart fit about equally "
-                     f"(fitness {best[1]:.3f} vs {distinct[1][1]:.3f}, RMSE {hyps[0]['rmse_pct_L']:.3f} vs "
-                     f"{hyps[1]['rmse_pct_L']:.3f} % of L): the overlap does not fix the pose (symmetric object?)")
+        a.message = (f"two alignments {rotation_angle_deg(chosen[0][:3, :3].T @ h[0][:3, :3]):.1f} degrees apart fit "
+                     f"about equally (fitness {chosen[1]:.3f} vs {h[1]:.3f}, RMSE {100 * chosen[2] / L:.3f} vs "
+                     f"{100 * h[2] / L:.3f} % of L) and place different surfaces (up to {100 * worst / L:.2f} % of L "
+                     f"apart, more than {100 * tol / L:.3f} %) that the reference does not tell apart: the "
+                     "overlap does not fix the pose of this (nearly) symmetric object")
+    else:
+        notes = []
+        if len(equivalent) > 1:
+            a.symmetry = find_symmetry(chosen[0], [h[0] for h in equivalent if h is not chosen], src, tgt, refiner, tol, L)
+            notes.append(f"symmetric: {len(equivalent)} equivalent alignments ({a.symmetry['kind']})")
+        if decided:
+            worst = max(w for _, _, w in decided)
+            notes.append(f"{len(decided)} alignment(s) fitting about as well ruled out where the surfaces they place "
+                         f"differ (up to {100 * worst / L:.2f} % of L): a feature breaks the symmetry")
+        a.message = "; ".join(notes)
     return a
+
+
+def find_symmetry(chosen: np.ndarray, others: list, src: PoseCloud, tgt: PoseCloud, refiner: "Refiner", tol: float,
+                  L: float) -> dict:
+    """The symmetry the equivalent alignments show, in the source pose's frame: its axis and a
+    point on it (from the motions chosen^-1 @ other about the axis of the smallest turn), and its
+    order: 0 when a turn by half the smallest angle found is equivalent too and ICP leaves it there
+    (a body of revolution), else 360 / that angle rounded. Other symmetries (a cylinder's half
+    turn about a transverse axis) are counted among the equivalent alignments, not described."""
+    from scipy.spatial.transform import Rotation
+    motions = [np.linalg.inv(chosen) @ m for m in others]
+    angles = np.array([rotation_angle_deg(m[:3, :3]) for m in motions])
+    vecs = np.array([Rotation.from_matrix(m[:3, :3]).as_rotvec() for m in motions])
+    a0 = vecs[int(np.argmin(angles))] / np.linalg.norm(vecs[int(np.argmin(angles))])
+    # the motions about (nearly) the same axis as the smallest: the axis from all of them, weighted
+    # by their turn (a small turn's axis is the least certain)
+    signed = vecs * np.sign(vecs @ a0)[:, None]
+    same = np.abs(vecs @ a0) / np.maximum(np.linalg.norm(vecs, axis=1), 1e-12) > np.cos(np.radians(10.0))
+    axis = signed[same].sum(0)
+    axis /= np.linalg.norm(axis)
+    s = motions[int(np.argmax(np.where(same, angles, -1.0)))]
+    # its fixed line: (I - R) c = t, solved across the axis (along it, I - R is singular)
+    centre = np.linalg.lstsq(np.eye(3) - s[:3, :3], s[:3, 3] - axis * np.dot(s[:3, 3], axis), rcond=1e-6)[0]
+    angles = angles[same]
+    # the axis' point nearest the cloud's centroid
+    c0 = src.points.mean(0)
+    centre = centre + axis * np.dot(c0 - centre, axis)
+    smallest = float(angles.min())
+    probe = np.eye(4)
+    from .triangulate import rotation_about_axis
+    probe[:3, :3] = rotation_about_axis(0.5 * smallest, axis)
+    probe[:3, 3] = centre - probe[:3, :3] @ centre
+    m, _, _ = refiner.refine(chosen @ probe)
+    turned = rotation_angle_deg(chosen[:3, :3].T @ m[:3, :3])
+    continuous = (abs(turned - 0.5 * smallest) < 0.25 * smallest
+                  and compare_placements(src, tgt, chosen, m, tol, L)[0] == "same")
+    order = 0 if continuous else max(2, int(round(360.0 / smallest)))
+    kind = ("any turn about one axis: a body of revolution" if order == 0
+            else f"{order}-fold about one axis")
+    return {"equivalent": len(others) + 1, "axis": axis.tolist(), "centre": centre.tolist(), "order": order,
+            "kind": kind, "angles_deg": sorted(float(x) for x in angles)}
 
 
 REPORT2020_VOXEL = 0.05 / 1.5  # the report's 0.05 voxel on 1-2 m objects: 3.33 % of the longest axis L
@@ -414,10 +597,37 @@ def _pose_graph(clouds, aligns, ok, L) -> dict:
     return {"nodes": len(ok), "edges_kept": len(graph.edges), "loop_edges": loops}
 
 
-def pose_errors(estimate: np.ndarray, truth_src: np.ndarray, truth_ref: np.ndarray, centre: np.ndarray, L: float) -> dict:
+def pose_errors(estimate: np.ndarray, truth_src: np.ndarray, truth_ref: np.ndarray, centre: np.ndarray, L: float,
+                symmetry: dict | None = None) -> dict:
     """Rotation error (degrees) and translation error (displacement of the pose's cloud centre, % of
-    L) of an estimated src->ref transform against the true poses (truth frame -> each scan frame)."""
+    L) of an estimated src->ref transform against the true poses (truth frame -> each scan frame).
+    With the pose's `symmetry` (Alignment.symmetry, in the source frame), against the nearest
+    equivalent of the truth: the true pose followed by the turn about the symmetry axis (any turn
+    for order 0, a multiple of 360 / order otherwise) closest to the estimate; the error against
+    the true pose itself is `rotation_error_to_truth_deg`."""
     true = truth_ref @ np.linalg.inv(truth_src)
-    d = np.linalg.inv(true) @ estimate
-    shift = np.linalg.norm(apply(estimate, centre[None])[0] - apply(true, centre[None])[0])
-    return {"rotation_error_deg": rotation_angle_deg(d[:3, :3]), "translation_error_pct_L": 100.0 * shift / L}
+
+    def errors(t):
+        d = np.linalg.inv(t) @ estimate
+        shift = np.linalg.norm(apply(estimate, centre[None])[0] - apply(t, centre[None])[0])
+        return rotation_angle_deg(d[:3, :3]), 100.0 * shift / L
+    rot, shift = errors(true)
+    out = {"rotation_error_deg": rot, "translation_error_pct_L": shift}
+    if symmetry:
+        from scipy.spatial.transform import Rotation
+
+        from .triangulate import rotation_about_axis
+        axis, c = np.asarray(symmetry["axis"], float), np.asarray(symmetry["centre"], float)
+        q = Rotation.from_matrix((np.linalg.inv(true) @ estimate)[:3, :3]).as_quat()  # x, y, z, w
+        twist = np.degrees(2.0 * np.arctan2(np.dot(q[:3], axis), q[3]))
+        order = int(symmetry.get("order", 0))
+        if order:
+            twist = round(twist * order / 360.0) * 360.0 / order
+        s = np.eye(4)
+        s[:3, :3] = rotation_about_axis(twist, axis)
+        s[:3, 3] = c - s[:3, :3] @ c
+        r2, t2 = errors(true @ s)
+        if r2 < rot:
+            out = {"rotation_error_deg": r2, "translation_error_pct_L": t2, "rotation_error_to_truth_deg": rot,
+                   "translation_error_to_truth_pct_L": shift, "equivalent_turn_deg": float(twist)}
+    return out
