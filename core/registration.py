@@ -352,36 +352,40 @@ def surface_difference(points: np.ndarray, normals: np.ndarray, m_a: np.ndarray,
 
 def compare_placements(src: PoseCloud, tgt: PoseCloud, m_a: np.ndarray, m_b: np.ndarray, tol: float, L: float) -> tuple[str, float]:
     """Whether the source cloud placed by m_a and by m_b gives the same surface within `tol`, both
-    ways, on the cloud at the finest ICP voxel; where it does not, which placement the reference
-    confirms there. Returns (verdict, the largest local difference found): 'same'; 'a' or 'b' when
-    only that placement fits the reference (to `tol`, at the median) where the two differ (a small
-    feature breaking a near symmetry decides); 'different' when the reference confirms both or
-    neither (it does not see what tells them apart)."""
+    ways, on the cloud at the finest ICP voxel; where it does not, what the reference says there.
+    Returns (verdict, the largest local difference found): 'same'; 'a' or 'b' when the reference
+    contradicts only the other placement where the two differ (a small feature breaking a near
+    symmetry decides: the reference has plain surface where that placement puts the feature);
+    'different' when it contradicts both or neither (it does not see what tells them apart)."""
     p, n = src.down(ICP_LEVELS[-1][0] * L)
     overlap = SAME_OVERLAP * FINAL_DISTANCE * L
-    worst, differ = 0.0, np.zeros(len(p), bool)
-    for x, y in ((m_a, m_b), (m_b, m_a)):
+    worst, claims = 0.0, []
+    for x, y in ((m_b, m_a), (m_a, m_b)):  # the points the placement by y puts off the surface placed by x
         diff = surface_difference(p, n, x, y, overlap)
-        big = np.isfinite(diff) & (diff > tol)
-        if big.sum() >= SAME_K:
-            differ |= big
         fin = diff[np.isfinite(diff)]
         if len(fin) < MIN_FITNESS * len(p):  # too little overlap to compare: not shown to be the same
             return "different", float("inf")
-        if len(fin):
-            worst = max(worst, float(np.sort(fin)[-min(SAME_K, len(fin))]))  # the SAME_K-th largest
-    if not differ.any():
+        worst = max(worst, float(np.sort(fin)[-min(SAME_K, len(fin))]))  # the SAME_K-th largest
+        big = np.isfinite(diff) & (diff > tol)
+        claims.append(big if big.sum() >= SAME_K else None)
+    if claims[0] is None and claims[1] is None:
         return "same", worst
     tgt_p, tgt_n = tgt.down(ICP_LEVELS[-1][0] * L)
     tree = cKDTree(tgt_p)
-    fits = []
-    for m in (m_a, m_b):  # the differing points' distance to the reference surface under each placement
-        q = apply(m, p[differ])
+    contradicted = []
+    for m, claim in zip((m_a, m_b), claims):  # what this placement puts where the other has none, vs the reference
+        if claim is None:
+            contradicted.append(False)
+            continue
+        q = apply(m, p[claim])
         d, j = tree.query(q, distance_upper_bound=overlap, workers=_workers(len(q)))
         ok = np.isfinite(d)
         r = np.abs(np.einsum("ij,ij->i", q[ok] - tgt_p[j[ok]], tgt_n[j[ok]]))
-        fits.append(ok.sum() >= SAME_K and float(np.median(np.concatenate([r, np.full((~ok).sum(), np.inf)]))) <= tol)
-    verdict = "a" if fits[0] and not fits[1] else "b" if fits[1] and not fits[0] else "different"
+        # the reference sees the surface there (most of the claim has a reference point near) and
+        # it is elsewhere (at the median, farther than tol); unseen or confirmed: not contradicted
+        far = np.concatenate([r > tol, np.ones((~ok).sum(), bool)])
+        contradicted.append(ok.mean() >= 0.5 and far.mean() > 0.5)
+    verdict = {(False, True): "a", (True, False): "b"}.get(tuple(contradicted), "different")
     return verdict, worst
 
 

@@ -34,6 +34,12 @@ OBJECT_SIZE_M = (0.001, 3.0)  # longest axis of an object a turntable can carry,
 FAR_FROM_ORIGIN = 100.0  # warn when the mesh's centre is this many times its size from the origin
 SATURATED_FRACTION = 0.5  # a frame with at least this share of pixels clipped in every channel
 OUTSIDE_TURNTABLE_FRACTION = 0.05  # stripe points beyond the working cylinder that flag the scan
+# frames without a stripe are expected where the stripe fades out: the laser sheet leaves the object
+# (or grazes an edge) as the turntable turns, and the stripe shrinks over the frames before. A run
+# of such frames is unexpected (flagged) when the frames on both sides of it have a stripe of at least
+# this share of the scan's median stripe: a stripe does not vanish in one step and come back in the
+# next few (a frame lost, the laser off); it fades on at least one side
+FADED_STRIPE_FRACTION = 0.25
 STAGING_PREFIX = ".staging-"
 _HUGE_WHY = ("The ground truth is never decimated here: it is what the result is measured against, and "
              f"beyond {MAX_FACES:,} faces rendering and evaluating take minutes and gigabytes per object.")
@@ -311,12 +317,14 @@ class FrameChecks:
     problems: list = field(default_factory=list)
     points_above_floor: int = 0
     points_outside: int = 0
+    stripe_points: dict = field(default_factory=dict)  # laser id -> [(frame index, stripe points)], in frame order
 
     def frame(self, frame, path, image, stripes: int, color=(1.0, 0.0, 0.0), saturated: float | None = None) -> None:
-        """Flag a saturated frame, or one without a stripe. `image` is the frame as stored
-        (core.images.RawFrame); `saturated` its saturated_fraction when already measured (the
-        reader threads do)."""
+        """Flag a saturated frame, or note one without a stripe (summary() decides whether that was
+        expected). `image` is the frame as stored (core.images.RawFrame); `saturated` its
+        saturated_fraction when already measured (the reader threads do)."""
         saturated = saturated_fraction(image) if saturated is None else saturated
+        self.stripe_points.setdefault(frame.laser_id, []).append((int(frame.index), int(stripes)))
         base = {"frame": int(frame.index), "file": str(path)}
         if saturated >= SATURATED_FRACTION:
             self.problems.append({**base, "problem": "saturated",
@@ -329,20 +337,49 @@ class FrameChecks:
             peak = float(intensity.max()) if intensity.size else 0.0
             self.problems.append({**base, "problem": "no_laser",
                                   "found": f"no stripe (brightest laser intensity {peak:.3g}, threshold "
-                                           f"{self.threshold})",
-                                  "expected": "a laser stripe on the object in every frame"})
+                                           f"{self.threshold})", "laser_id": frame.laser_id})
 
     def points(self, above_floor: int, outside: int) -> None:
         self.points_above_floor += int(above_floor)
         self.points_outside += int(outside)
 
+    def _stripe_neighbours(self) -> dict:
+        """(laser id, frame index) of each frame without a stripe -> (stripe points in the nearest
+        frame with a stripe before its run, and after it; the median stripe over frames with one).
+        The turntable turns a full circle: the frames wrap around."""
+        out = {}
+        for laser_id, seq in self.stripe_points.items():
+            counts = np.array([c for _, c in seq])
+            if not (counts > 0).any():
+                continue
+            median = float(np.median(counts[counts > 0]))
+            n = len(counts)
+            has = np.flatnonzero(counts > 0)
+            for i in np.flatnonzero(counts == 0):
+                after = has[np.searchsorted(has, i) % len(has)]
+                before = has[(np.searchsorted(has, i) - 1) % len(has)]
+                out[(laser_id, seq[i][0])] = (int(counts[before]), int(counts[after]), median, n)
+        return out
+
     def summary(self, scan) -> dict:
         flags = []
         by_kind = {}
+        neighbours = self._stripe_neighbours()
+        problems, expected_misses = [], []
         for p in self.problems:
+            p = dict(p)
+            if p["problem"] == "no_laser":
+                before, after, median, _ = neighbours.get((p.pop("laser_id"), p["frame"]), (0, 0, 0.0, 0))
+                if min(before, after) < FADED_STRIPE_FRACTION * median:  # the stripe faded out: the sheet missed
+                    expected_misses.append(p["frame"])
+                    continue
+                p["expected"] = (f"a laser stripe: the nearest frames with one have {before} and {after} stripe points "
+                                 f"(the scan's median {median:.0f}); a stripe leaving the object fades over several "
+                                 "frames, it does not vanish in one (a lost frame, the laser off?)")
+            problems.append(p)
             by_kind.setdefault(p["problem"], []).append(p["frame"])
         for kind, frames in by_kind.items():
-            what = "saturated" if kind == "saturated" else "without a laser stripe"
+            what = "saturated" if kind == "saturated" else "without a laser stripe where one was expected"
             flags.append(f"{len(frames)} of {len(scan.frames)} frames {what}: {_frame_list(frames)}")
         frac = self.points_outside / max(1, self.points_above_floor)
         if frac > OUTSIDE_TURNTABLE_FRACTION:
@@ -350,8 +387,14 @@ class FrameChecks:
                          f"(scan.json turntable.radius {scan.turntable.radius:.4g}, height "
                          f"{scan.turntable.height:.4g}) and were dropped: the object is larger than the "
                          f"turntable; expected under {100 * OUTSIDE_TURNTABLE_FRACTION:.0f} %")
-        return {"frames": self.problems, "points_outside_turntable": self.points_outside,
-                "points_above_floor": self.points_above_floor, "flags": flags}
+        out = {"frames": problems, "points_outside_turntable": self.points_outside,
+               "points_above_floor": self.points_above_floor, "flags": flags}
+        if expected_misses:
+            out["frames_without_stripe_expected"] = {
+                "frames": expected_misses,
+                "why": (f"the stripe fades out beside them (on one side at least, under {100 * FADED_STRIPE_FRACTION:.0f} % of "
+                        "the median stripe): the laser sheet misses the object or grazes an edge there")}
+        return out
 
 
 def saturated_fraction(image) -> float:

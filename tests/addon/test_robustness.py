@@ -153,7 +153,7 @@ SCAN_CASES = {
     "laser-parallel-to-rays": (lambda d: _edit_json(d, _laser_through_camera), 2, ["scan.json", "lasers[0]", "parallel"]),
     "no-laser-anywhere": (_all_black, 2, ["scan_00", "no laser stripe found in any of 12 frames"]),
     "no-laser-in-some-frames": (_blank(0), 3, ["laser_0002.tif (frame 2): no_laser", "laser_0005.tif (frame 5)",
-                                               "2 of 12 frames without a laser stripe: 2, 5"]),
+                                               "2 of 12 frames without a laser stripe where one was expected: 2, 5"]),
     "saturated-frames": (_blank(65535), 3, ["laser_0002.tif (frame 2): saturated", "100 % of pixels at full scale",
                                             "2 of 12 frames saturated"]),
     "object-larger-than-turntable": (_shrink_turntable(True), 2, ["scan.json", "'turntable.radius'",

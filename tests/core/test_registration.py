@@ -1,5 +1,7 @@
-"""Registration of poses: known transforms recovered, symmetric objects flagged ambiguous and left out
-of the merge, pose graph for three poses, and the same numbers twice."""
+"""Registration of poses: known transforms recovered; a symmetric object's equivalent alignments are
+one (ok, symmetric, near an equivalent of the truth); a feature that breaks a symmetry is found; only
+alignments placing different surfaces that nothing tells apart are ambiguous (left out of the merge);
+wrong poses fail against the clouds' own noise; pose graph for three poses; the same numbers twice."""
 
 import json
 
@@ -7,6 +9,7 @@ import numpy as np
 import pytest
 
 from turntable_scanner.core import poses as P
+from turntable_scanner.core import procedural as PR
 from turntable_scanner.core import registration as R
 from turntable_scanner.core.errors import InputError
 from turntable_scanner.core.evaluate import sample_faces_with_normals
@@ -69,12 +72,107 @@ def test_global_registration_without_prior_recovers_it_and_is_deterministic():
     assert np.array_equal(a.transform, b.transform) and a.fitness == b.fitness and a.rmse == b.rmse
 
 
-def test_a_cylinder_turned_over_with_no_prior_is_ambiguous():
-    tgt, src, _, _ = pose_clouds(cylinder(), "x180", 5.0)
+def cylinder_group_error(a, true, cloud):
+    """Rotation error against the nearest of the cylinder's own symmetries (any turn about its
+    axis, and the half turn that swaps its ends): what a symmetric pose must be within."""
+    from turntable_scanner.core.triangulate import rotation_about_axis
+    d = a.transform[:3, :3].T @ true[:3, :3]  # estimate^-1 @ true: a symmetry of the cylinder when right
+    z = np.array([0.0, 0.0, 1.0])
+    best = 180.0
+    for flip in (np.eye(3), rotation_about_axis(180.0, np.array([1.0, 0.0, 0.0]))):
+        for turn in np.arange(0.0, 360.0, 0.25):
+            best = min(best, R.rotation_angle_deg(rotation_about_axis(turn, z) @ flip @ d))
+    return best
+
+
+def test_a_cylinder_turned_over_with_no_prior_is_one_symmetric_alignment():
+    """Turned over, a cylinder's equally good alignments (any turn about its axis) place the same
+    surface: one alignment, ok, reported symmetric, within 0.2 degrees of an equivalent of the truth."""
+    tgt, src, true, _ = pose_clouds(cylinder(), "x180", 5.0)
     a = R.register_pair(src, tgt, None, seed=0)
-    assert a.status == "ambiguous", a.hypotheses
-    assert len(a.hypotheses) >= 2 and a.hypotheses[1]["rotation_from_best_deg"] > R.AMBIGUOUS_DEG
-    assert "symmetric" in a.message
+    assert a.status == "ok" and a.message.startswith("symmetric:"), (a.message, a.hypotheses)
+    assert a.symmetry["order"] == 0 and a.symmetry["equivalent"] >= 2
+    assert abs(abs(a.symmetry["axis"][2]) - 1.0) < 1e-3  # the cylinder's axis (vertical in pose 1)
+    assert cylinder_group_error(a, true, src) < 0.2
+
+
+def test_the_lowest_rmse_of_equivalent_alignments_is_kept():
+    tgt, src, true, nominal = pose_clouds(PR.vase_ribbed(spacing=0.003), "x180", 7.0)
+    a = R.register_pair(src, tgt, nominal)
+    eq = [h for h in a.hypotheses if h["equivalent"]]
+    chosen = [h for h in eq if h["chosen"]]
+    assert len(eq) >= 2 and len(chosen) == 1 and chosen[0]["rmse_pct_L"] == min(h["rmse_pct_L"] for h in eq)
+    assert a.rmse == pytest.approx(chosen[0]["rmse_pct_L"] * R.longest_axis(tgt.points) / 100.0)
+
+
+@pytest.mark.parametrize("name,make,label,turn,order", [
+    ("body of revolution", lambda: PR.vase_revolution(spacing=0.003), "x90", 6.0, 0),
+    ("20 ribs", lambda: PR.vase_ribbed(spacing=0.003), "x180", 7.0, 20),
+    ("12 flutes", lambda: PR.column_fluted_knob(knob=False, spacing=0.003), "x180", 8.0, 12)])
+def test_symmetric_objects_are_ok_symmetric_and_near_an_equivalent_of_the_truth(name, make, label, turn, order):
+    tgt, src, true, nominal = pose_clouds(make(), label, turn)
+    a = R.register_pair(src, tgt, nominal)
+    assert a.status == "ok" and a.symmetry is not None, (name, a.message)
+    assert a.symmetry["order"] == order and f"{a.symmetry['equivalent']} equivalent alignments" in a.message
+    e = errors(a, true, src) if a.symmetry is None else R.pose_errors(
+        a.transform, np.linalg.inv(true), np.eye(4), src.points.mean(0), R.longest_axis(src.points), a.symmetry)
+    assert e["rotation_error_deg"] < 0.2 and e["translation_error_pct_L"] < 0.1, e
+    if order == 0:  # any turn is equivalent: the headings tried converge where they start, far from the truth
+        assert e.get("rotation_error_to_truth_deg", 0.0) >= e["rotation_error_deg"]
+
+
+def test_a_small_feature_that_breaks_the_symmetry_is_found():
+    """12 flutes and one knob (4 mm on a 16 cm column): the alignments 30 degrees apart fit about as
+    well, but put the knob where the reference has none; the one that puts it on the reference's
+    knob is kept, not symmetric, and right."""
+    tgt, src, true, nominal = pose_clouds(PR.column_fluted_knob(spacing=0.003), "x180", 8.0)
+    a = R.register_pair(src, tgt, nominal)
+    assert a.status == "ok" and a.symmetry is None, a.message
+    assert any(h["ruled_out_by_feature"] for h in a.hypotheses) and "breaks the symmetry" in a.message
+    assert errors(a, true, src)["rotation_error_deg"] < 0.2
+
+
+def test_different_surfaces_the_reference_cannot_tell_apart_are_ambiguous():
+    """The same column, but the reference pose does not see the band around the knob's height:
+    alignments 30 degrees apart put the knob in different places and nothing in the reference
+    contradicts either: ambiguous, and left out of the merge."""
+    tgt, src, true, nominal = pose_clouds(PR.column_fluted_knob(spacing=0.003), "x180", 8.0)
+    knob = tgt.points[np.argmax(np.linalg.norm(tgt.points[:, :2] - tgt.points[:, :2].mean(0), axis=1))]
+    keep = np.abs(tgt.points[:, 2] - knob[2]) > 0.02
+    a = R.register_pair(src, R.PoseCloud(tgt.points[keep], tgt.normals[keep]), nominal)
+    assert a.status == "ambiguous" and "different surfaces" in a.message, a.message
+
+
+def test_a_wrong_pose_fails_against_the_clouds_own_noise():
+    """The refined alignment of the asymmetric block passes; the same alignment turned 2 degrees
+    (or moved by 1 % of L) has an RMSE far above what the clouds' own stripes allow."""
+    tgt, src, true, nominal = pose_clouds(steps(), "x90", 4.0)
+    L = R.longest_axis(tgt.points)
+    refiner = R.Refiner(src, tgt, L)
+    good = refiner.refine(true)
+    assert R.validate([good], src, tgt, refiner, L, "test").status == "ok"
+    from turntable_scanner.core.triangulate import rotation_about_axis
+    c = R.apply(true, src.points.mean(0)[None])[0]
+    for turn, shift in ((2.0, 0.0), (0.0, 0.01)):
+        m = good[0].copy()
+        turned = rotation_about_axis(turn, np.array([1.0, 1.0, 0.0]) / np.sqrt(2))
+        m[:3, :3] = turned @ m[:3, :3]  # turned about the placed cloud's centre, and moved
+        m[:3, 3] = turned @ (m[:3, 3] - c) + c + np.array([shift * L, 0.0, 0.0])
+        fit, rmse = R.fit_quality(refiner.final_src, refiner.final_tree, refiner.final_n, m, R.FINAL_DISTANCE * L)
+        a = R.validate([(m, fit, rmse)], src, tgt, refiner, L, "test")
+        assert a.status == "failed" and "between neighbouring stripes" in a.message, (turn, shift, a.message)
+
+
+def test_a_noisy_detailed_surface_passes_where_a_fixed_limit_failed():
+    """Noise of 0.25 % of L on both clouds: the right alignment's RMSE is above the old fixed
+    0.3 % of L, but within what the clouds' own stripes show; it passes, and stays right."""
+    tgt, src, true, nominal = pose_clouds(steps(), "x180", 7.3)
+    L = R.longest_axis(tgt.points)
+    rng = np.random.default_rng(0)
+    noisy = [R.PoseCloud(c.points + rng.normal(0, 0.0025 * L, c.points.shape), c.normals) for c in (tgt, src)]
+    a = R.register_pair(noisy[1], noisy[0], nominal)
+    assert a.rmse > 0.003 * L and a.status == "ok", a.message
+    assert errors(a, true, noisy[1])["rotation_error_deg"] < 0.5
 
 
 def test_three_poses_go_through_the_pose_graph():
@@ -107,6 +205,16 @@ def test_report2020_never_leaves_a_pose_out():
     assert aligns[1].status == "ok"
 
 
+def marked_cylinder():
+    """The cylinder with a small bump (a sphere 1 cm across) on its bottom near the rim: turned
+    over with no prior, the alignments that put its bottom on the reference's top fit about as well
+    at any turn, and each puts the bump on a plain top: the surfaces differ, nothing decides."""
+    import open3d as o3d
+    c = o3d.geometry.TriangleMesh.create_cylinder(radius=0.06, height=0.15, resolution=48)
+    b = o3d.geometry.TriangleMesh.create_sphere(radius=0.008, resolution=12).translate((0.035, 0.0, -0.075))
+    return TriMesh.from_open3d(c + b)
+
+
 @pytest.fixture(scope="module")
 def two_pose_scans(tmp_path_factory):
     from turntable_scanner.core.presets import load_preset, with_overrides
@@ -114,7 +222,7 @@ def two_pose_scans(tmp_path_factory):
     from turntable_scanner.core.simulate import simulate_poses
     preset = with_overrides(load_preset("quick"), **{"capture.frames": 72, "capture.resolution_percent": 25})
     out = {}
-    for name, mesh in (("steps", steps()), ("cylinder", cylinder())):
+    for name, mesh in (("steps", steps()), ("cylinder", cylinder()), ("marked", marked_cylinder())):
         d = tmp_path_factory.mktemp(name)
         simulate_poses(mesh, d, preset, "2", seed=1, settings=RaycastSettings(noise=2 / 255), object_name=name)
         out[name] = d
@@ -144,13 +252,23 @@ def test_two_simulated_poses_merge_with_true_pose_errors_and_identical_reports(t
     assert r1["registration"] == r2["registration"] and r1["accuracy"] == r2["accuracy"]
 
 
-def test_ambiguous_pose_is_left_out_of_the_merge_or_fails_under_strict(two_pose_scans):
+def test_a_rendered_cylinder_turned_over_is_symmetric_and_merged(two_pose_scans):
     from turntable_scanner.core.pipeline import reconstruct
     preset, dirs = two_pose_scans
     d = dirs["cylinder"]
     r = reconstruct(d, preset, out_dir=d / "global", registration={"mode": "global"})
     reg = r["registration"]
-    assert reg["poses"][1]["status"] == "ambiguous"
+    assert reg["poses"][1]["status"] == "ok" and reg["poses"][1]["message"].startswith("symmetric:"), reg["poses"][1]
+    assert reg["merged"] == ["scan_00", "scan_01"] and not reg["excluded"]
+
+
+def test_ambiguous_pose_is_left_out_of_the_merge_or_fails_under_strict(two_pose_scans):
+    from turntable_scanner.core.pipeline import reconstruct
+    preset, dirs = two_pose_scans
+    d = dirs["marked"]
+    r = reconstruct(d, preset, out_dir=d / "global", registration={"mode": "global"})
+    reg = r["registration"]
+    assert reg["poses"][1]["status"] == "ambiguous", reg["poses"][1]
     assert reg["merged"] == ["scan_00"] and reg["excluded"] == ["scan_01"]
     assert r["points"]["merged"] == r["points"]["per_pose"][0]["after_cluster_filter"]
     with pytest.raises(InputError, match="scan_01: ambiguous"):

@@ -102,3 +102,35 @@ def test_saturated_fraction_counts_pixels_full_in_every_channel():
     sample = px[::4, ::4]  # the previous definition, on the same sample
     assert saturated_fraction(frame) == float(np.mean(np.all(sample >= frame.stored_value(0.999), axis=-1)))
     assert saturated_fraction(RawFrame(np.zeros((8, 8, 3), np.uint8), 1 / 255)) == 0.0
+
+
+def _frame_checks(counts):
+    """FrameChecks after frames with these stripe point counts (dark frames where 0)."""
+    from types import SimpleNamespace
+
+    from turntable_scanner.core.images import RawFrame
+    from turntable_scanner.core.validate import FrameChecks
+    checks = FrameChecks(threshold=0.1)
+    dark = RawFrame(np.zeros((8, 8, 3), np.float32), 1.0)
+    for i, c in enumerate(counts):
+        checks.frame(SimpleNamespace(index=i, laser_id=0), f"laser_{i:04d}.tif", dark, c, saturated=0.0)
+    scan = SimpleNamespace(frames=list(range(len(counts))),
+                           turntable=SimpleNamespace(radius=1.0, height=1.0))
+    return checks.summary(scan)
+
+
+def test_frames_where_the_stripe_fades_out_are_expected_not_flagged():
+    """The laser sheet leaves the object over a few turntable steps: the stripe shrinks, then is
+    gone (here also across the wrap-around from the last frame to the first)."""
+    s = _frame_checks([0, 0, 5, 40, 100, 100, 120, 100, 60, 12, 3, 0, 0, 0, 4, 30, 100, 90, 20, 2])
+    assert s["flags"] == [] and s["frames"] == []
+    assert s["frames_without_stripe_expected"]["frames"] == [0, 1, 11, 12, 13]
+    assert "misses the object" in s["frames_without_stripe_expected"]["why"]
+
+
+def test_a_stripe_that_vanishes_in_one_step_is_flagged_with_its_neighbours():
+    s = _frame_checks([100, 110, 0, 105, 100, 2, 0, 0, 80, 100, 0, 0, 0, 120])
+    assert [p["frame"] for p in s["frames"]] == [2, 10, 11, 12]  # full stripes on both sides
+    assert s["flags"] == ["4 of 14 frames without a laser stripe where one was expected: 2, 10, 11, 12"]
+    assert "110 and 105 stripe points" in s["frames"][0]["expected"]
+    assert s["frames_without_stripe_expected"]["frames"] == [6, 7]  # faded (2 points) on one side
