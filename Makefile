@@ -43,11 +43,16 @@ bench: setup
 	$(BIN)/turntable-scanner bench --out out/bench --eevee
 
 # The README's multi-pose table: every object scanned with --poses auto (analytic renderer, 400
-# frames a pose at 50 % resolution, 960x540), registered from the nominal poses, merged, meshed.
+# frames a pose at 50 % resolution, 960x540), registered from the nominal poses, merged, meshed:
+# the seven meshes above and the procedural objects (core/procedural.py, written to out/objects).
+# Each object's exit code goes to out/poses/NAME/exit_code (3: flagged; the table shows it).
 POSES_CAPTURE := --engine raycast --poses auto --frames 400 --resolution 50
+PROCEDURAL := vase_revolution vase_ribbed20 column_fluted12_knob bar_lying relief_plaque shell_open
 
 poses: setup
-	@for m in $(MESHES); do f=$${m%@*}; up=+Z; case $$m in *@*) up=$${m#*@};; esac; \
-		n=$$(basename $${f%.*}); rm -rf out/poses/$$n; \
-		$(BIN)/turntable-scanner scan $$f --up $$up --out out/poses/$$n $(POSES_CAPTURE) || true; done
+	$(BIN)/python tools/procedural_objects.py out/objects $(PROCEDURAL)
+	@for m in $(MESHES) $(addprefix out/objects/,$(addsuffix .ply,$(PROCEDURAL))); do f=$${m%@*}; up=+Z; \
+		case $$m in *@*) up=$${m#*@};; esac; n=$$(basename $${f%.*}); rm -rf out/poses/$$n; \
+		$(BIN)/turntable-scanner scan $$f --up $$up --out out/poses/$$n $(POSES_CAPTURE); \
+		echo $$? > out/poses/$$n/exit_code; done
 	$(BIN)/python tools/poses_table.py out/poses
