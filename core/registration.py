@@ -36,9 +36,13 @@ from scipy.spatial import cKDTree
 ICP_LEVELS = ((0.04, 0.12, 40, 1e-4), (0.02, 0.06, 40, 1e-4), (0.01, 0.03, 40, 1e-4), (0.004, 0.012, 12, 1e-5))
 FINAL_DISTANCE = 0.012  # fitness and RMSE are measured at this distance (fraction of L)
 MIN_FITNESS = 0.25
-# a pose fails when its RMSE exceeds this multiple of the RMSE two independent samplings of the same
-# surface have (PoseCloud.noise of both clouds): noise, sampling and fine detail set what a good RMSE is
-RMSE_NOISE_FACTOR = 3.0
+# a pose fails when the median of its point-to-plane residuals exceeds this multiple of the median two
+# independent samplings of the same surface have (PoseCloud.noise of both clouds): noise, sampling and
+# fine detail set what a good alignment scores. The median, not the RMSE: a right alignment's RMSE is
+# set by a few biased points (cut stripes, grazing views; Suzanne's right poses: RMSE 2.5-3 x the
+# clouds' own, median 2.4-3.6 x), a wrong one moves them all (turned 0.5 degrees: median 10-11 x,
+# RMSE 3.3-3.5 x; the former fixed limit, RMSE 0.3 % of L, passed 2 degrees off)
+MEDIAN_NOISE_FACTOR = 6.0
 AMBIGUOUS_DEG = 5.0  # hypotheses farther apart than this are distinct
 AMBIGUOUS_FITNESS = 0.9  # a distinct runner-up with at least this fraction of the best fitness...
 AMBIGUOUS_RMSE = 1.25  # ...and at most this multiple of its RMSE (or the clouds' noise more) fits about as well
@@ -66,21 +70,20 @@ class PoseCloud:
     frame: np.ndarray | None = None  # frame index of each point (None: halves by point order)
     _down: dict = field(default_factory=dict, repr=False, compare=False)
 
-    def noise(self, L: float) -> float:
-        """The point-to-plane RMSE between this cloud's even- and odd-frame stripes, downsampled
-        and measured as an alignment's RMSE is (finest ICP voxel, FINAL_DISTANCE): what a perfect
-        alignment of two independent samplings of this surface scores (sensor noise, the gap between
-        neighbouring stripes and the surface's own detail). Computed once per L."""
+    def noise(self, L: float) -> tuple[float, float]:
+        """(RMSE, median) of the point-to-plane distances between this cloud's even- and odd-frame
+        stripes, downsampled and measured as an alignment's residuals are (finest ICP voxel,
+        FINAL_DISTANCE): what a perfect alignment of two independent samplings of this surface
+        scores (sensor noise, the gap between neighbouring stripes and the surface's own detail).
+        Computed once per L."""
         key = ("noise", L)
         if key not in self._down:
             half = (self.frame if self.frame is not None else np.arange(len(self.points))) % 2 == 0
             voxel = ICP_LEVELS[-1][0] * L
             a, _ = voxel_down(self.points[half], self.normals[half], voxel)
             b, bn = voxel_down(self.points[~half], self.normals[~half], voxel)
-            if len(a) < 6 or len(b) < 6:
-                self._down[key] = 0.0
-            else:
-                self._down[key] = fit_quality(a, cKDTree(b), bn, np.eye(4), FINAL_DISTANCE * L)[1]
+            r = residuals(a, cKDTree(b), bn, np.eye(4), FINAL_DISTANCE * L) if len(a) >= 6 and len(b) >= 6 else np.zeros(0)
+            self._down[key] = (float(np.sqrt(np.mean(r * r))), float(np.median(r))) if len(r) else (0.0, 0.0)
         return self._down[key]
 
     def down(self, voxel: float) -> tuple[np.ndarray, np.ndarray]:
@@ -101,12 +104,16 @@ class Alignment:
     message: str = ""
     hypotheses: list = field(default_factory=list)  # refined distinct hypotheses, best first
     noise: float = 0.0  # the RMSE two independent samplings of the surface have (PoseCloud.noise)
+    median: float = 0.0  # the median point-to-plane residual of this alignment
+    noise_median: float = 0.0  # and that of two independent samplings (PoseCloud.noise)
     symmetry: dict | None = None  # equivalent alignments: their count, axis, centre and order (0: any turn)
 
     def as_dict(self, L: float) -> dict:
         return {"status": self.status, "method": self.method, "fitness": self.fitness, "rmse": self.rmse,
                 "rmse_pct_L": 100.0 * self.rmse / L if L else None,
-                "noise_pct_L": 100.0 * self.noise / L if L else None, "message": self.message,
+                "noise_pct_L": 100.0 * self.noise / L if L else None,
+                "median_pct_L": 100.0 * self.median / L if L else None,
+                "noise_median_pct_L": 100.0 * self.noise_median / L if L else None, "message": self.message,
                 "transform": self.transform.tolist(), "hypotheses": self.hypotheses,
                 **({"symmetry": self.symmetry} if self.symmetry else {})}
 
@@ -173,16 +180,21 @@ def icp(src: np.ndarray, tgt: np.ndarray, tgt_n: np.ndarray, init: np.ndarray, m
     return m
 
 
-def fit_quality(src: np.ndarray, tree: cKDTree, tgt_n: np.ndarray, m: np.ndarray, max_dist: float) -> tuple[float, float]:
-    """(fitness: fraction of src points with a target point within max_dist; RMSE of their distances
-    to the target's tangent planes: point-to-plane, so it does not grow with the stripe spacing)."""
+def residuals(src: np.ndarray, tree: cKDTree, tgt_n: np.ndarray, m: np.ndarray, max_dist: float) -> np.ndarray:
+    """|point-to-plane distance| of each src point (moved by m) with a target point within max_dist."""
     p = apply(m, src)
     d, j = tree.query(p, distance_upper_bound=max_dist, workers=_workers(len(p)))
     ok = np.isfinite(d)
-    if not ok.any():
+    return np.abs(np.einsum("ij,ij->i", p[ok] - tree.data[j[ok]], tgt_n[j[ok]]))
+
+
+def fit_quality(src: np.ndarray, tree: cKDTree, tgt_n: np.ndarray, m: np.ndarray, max_dist: float) -> tuple[float, float]:
+    """(fitness: fraction of src points with a target point within max_dist; RMSE of their distances
+    to the target's tangent planes: point-to-plane, so it does not grow with the stripe spacing)."""
+    r = residuals(src, tree, tgt_n, m, max_dist)
+    if not len(r):
         return 0.0, float("inf")
-    r = np.einsum("ij,ij->i", p[ok] - tree.data[j[ok]], tgt_n[j[ok]])
-    return float(ok.mean()), float(np.sqrt(np.mean(r * r)))
+    return float(len(r) / max(1, len(src))), float(np.sqrt(np.mean(r * r)))
 
 
 class Refiner:
@@ -396,7 +408,11 @@ def validate(distinct: list, src: PoseCloud, tgt: PoseCloud, refiner: "Refiner",
     surface (a symmetry) makes them equivalent (the pose is ok, the lowest RMSE kept); different
     surfaces are decided by the reference where they differ (a small feature), else the pose is
     ambiguous."""
-    noise = float(np.sqrt(0.5 * (src.noise(L) ** 2 + tgt.noise(L) ** 2)))
+    (rs, ms), (rt, mt) = src.noise(L), tgt.noise(L)
+    noise, noise_median = float(np.sqrt(0.5 * (rs * rs + rt * rt))), float(np.sqrt(0.5 * (ms * ms + mt * mt)))
+    # no finer than what the finest ICP level's stopping rule resolves (a turn under its tolerance,
+    # across the object): noise-free samples of flat faces agree to zero
+    noise_median = max(noise_median, ICP_LEVELS[-1][3] * L)
     best = distinct[0]
     pool = [best] + [h for h in distinct[1:] if h[1] >= AMBIGUOUS_FITNESS * best[1]
                      and h[2] <= max(AMBIGUOUS_RMSE * best[2], best[2] + noise)]
@@ -425,13 +441,16 @@ def validate(distinct: list, src: PoseCloud, tgt: PoseCloud, refiner: "Refiner",
              "rotation_from_best_deg": rotation_angle_deg(chosen[0][:3, :3].T @ h[0][:3, :3]),
              "equivalent": any(h is e for e in equivalent), "chosen": h is chosen,
              "ruled_out_by_feature": id(h) in ruled_out} for h in distinct]
-    a = Alignment(chosen[0], chosen[1], chosen[2], method, "ok", hypotheses=hyps, noise=noise)
-    limit = RMSE_NOISE_FACTOR * noise
-    if chosen[1] < MIN_FITNESS or chosen[2] > limit:
+    r = residuals(refiner.final_src, refiner.final_tree, refiner.final_n, chosen[0], FINAL_DISTANCE * L)
+    median = float(np.median(r)) if len(r) else float("inf")
+    a = Alignment(chosen[0], chosen[1], chosen[2], method, "ok", hypotheses=hyps, noise=noise, median=median,
+                  noise_median=noise_median)
+    limit = MEDIAN_NOISE_FACTOR * noise_median
+    if chosen[1] < MIN_FITNESS or median > limit:
         a.status = "failed"
-        a.message = (f"fitness {chosen[1]:.3f} (needs {MIN_FITNESS}) and RMSE {100 * chosen[2] / L:.3f} % of L (at "
-                     f"most {RMSE_NOISE_FACTOR:g} x the clouds' own {100 * noise / L:.3f} % of L between "
-                     f"neighbouring stripes: {100 * limit / L:.3f} %)")
+        a.message = (f"fitness {chosen[1]:.3f} (needs {MIN_FITNESS}) and median residual {100 * median / L:.4f} % of L "
+                     f"(at most {MEDIAN_NOISE_FACTOR:g} x the clouds' own {100 * noise_median / L:.4f} % of L between "
+                     f"neighbouring stripes: {100 * limit / L:.4f} %)")
     elif different:
         (h, worst) = different[0]
         a.status = "ambiguous"
