@@ -190,10 +190,14 @@ def _mesh_and_report(stage_dir, out_dir, pts, nrm, attrs, pose_id, keep, aligns,
             slot = np.searchsorted(keep, owner)  # position of each point's pose in `keep`
             gap = MergedGap(measured, slot, [gaps[k] for k in keep], [aligns[k].transform for k in keep])
             mesh = build_mesh(pts, nrm, settings, gap, support=None if support is None else support[:2])
-            # the object rests on the plate in the first pose: what a mesher puts below it is invented
+            # the object rests on the plate in the first pose: what a mesher puts below it is invented;
+            # its bottom, measured by a later pose, lies on the plate to within the noise, so only what
+            # lies lower than the plate margin goes (at < 0, a flat bottom lost every vertex measured a
+            # hair low: the fluted column's base, 6.6 % of its surface)
             from .meshing import remove_vertices
             from .triangulate import axial_radial
-            mesh = remove_vertices(mesh, axial_radial(mesh.vertices, scans[0].turntable)[0] < 0.0)
+            below = axial_radial(mesh.vertices, scans[0].turntable)[0] < -pl.floor_margin(scans[0], settings)
+            mesh = remove_vertices(mesh, below)
         if len(mesh.faces) == 0:
             raise InputError(f"the mesher '{settings.get('mesher')}' produced no triangles from {len(pts)} points", out_dir)
         with timer.stage("write"):
