@@ -49,9 +49,13 @@ AMBIGUOUS_RMSE = 1.25  # ...and at most this multiple of its RMSE (or the clouds
 # surface_difference: two placements of a cloud give different surfaces when the median distance
 # between them over a point's SAME_K neighbours exceeds SAME_FACTOR x the larger of the best RMSE and
 # the noise, on at least SAME_K points (a patch, not a speck), where they overlap (SAME_OVERLAP x the
-# final correspondence distance: a feature that lands on plain surface is farther than that distance)
+# final correspondence distance: a feature that lands on plain surface is farther than that distance).
+# The rendered 20-rib vase's two placements 18 degrees apart: median 0.003 % of L, 99th percentile
+# 0.065 %, the 16th largest 0.13-0.18 % = 2.5-3.5 x the larger of its RMSE (0.048 %) and noise: the
+# view-dependent bias at the rib valleys differs from rib to rib; a 4 mm knob on the 16 cm column
+# differs by 1.4 % of L
 SAME_K = 16
-SAME_FACTOR = 3.0
+SAME_FACTOR = 5.0
 SAME_OVERLAP = 2.0
 # a hypothesis whose fitness one level before the finest is under this fraction of the best one's is
 # not refined at the finest level (it cannot become the best, nor ambiguous: AMBIGUOUS_FITNESS)
