@@ -127,7 +127,7 @@ def reconstruct_poses(scan_dirs, preset: dict, out_dir, truth_path=None, progres
         method_note = None
         if opts["mode"] == "nominal" and prior is None:
             method_note = "scan.json has no source.pose.nominal_rotation: global registration"
-        pcs = [reg.PoseCloud(c.points, n) for c, n in zip(clouds, normals)]
+        pcs = [reg.PoseCloud(c.points, n, c.frame) for c, n in zip(clouds, normals)]
         if opts["mode"] == "report2020":
             aligns, graph = reg.register_poses_report2020(pcs, int(opts["seed"]))
         else:
@@ -139,7 +139,7 @@ def reconstruct_poses(scan_dirs, preset: dict, out_dir, truth_path=None, progres
         t_src, t_ref = (scan.truth or {}).get("pose"), (scans[0].truth or {}).get("pose")
         if t_src is not None and t_ref is not None:
             entry.update(reg.pose_errors(a.transform, np.asarray(t_src, float), np.asarray(t_ref, float),
-                                         c.points.mean(0), L))
+                                         c.points.mean(0), L, a.symmetry))
         poses.append(entry)
     excluded = [p["scan"] for p in poses if p["status"] in ("ambiguous", "failed")]
     registration_report = {"mode": opts["mode"], "seed": int(opts["seed"]), "strict": bool(opts["strict"]),
@@ -191,10 +191,14 @@ def _mesh_and_report(stage_dir, out_dir, pts, nrm, attrs, pose_id, keep, aligns,
             slot = np.searchsorted(keep, owner)  # position of each point's pose in `keep`
             gap = MergedGap(measured, slot, [gaps[k] for k in keep], [aligns[k].transform for k in keep])
             mesh = build_mesh(pts, nrm, settings, gap, support=None if support is None else support[:2])
-            # the object rests on the plate in the first pose: what a mesher puts below it is invented
+            # the object rests on the plate in the first pose: what a mesher puts below it is invented;
+            # its bottom, measured by a later pose, lies on the plate to within the noise, so only what
+            # lies lower than the plate margin goes (at < 0, a flat bottom lost every vertex measured a
+            # hair low: the fluted column's base, 6.6 % of its surface)
             from .meshing import remove_vertices
             from .triangulate import axial_radial
-            mesh = remove_vertices(mesh, axial_radial(mesh.vertices, scans[0].turntable)[0] < 0.0)
+            below = axial_radial(mesh.vertices, scans[0].turntable)[0] < -pl.floor_margin(scans[0], settings)
+            mesh = remove_vertices(mesh, below)
         if len(mesh.faces) == 0:
             raise InputError(f"the mesher '{settings.get('mesher')}' produced no triangles from {len(pts)} points", out_dir)
         with timer.stage("write"):
