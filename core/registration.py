@@ -466,7 +466,7 @@ def validate(distinct: list, src: PoseCloud, tgt: PoseCloud, refiner: "Refiner",
     else:
         notes = []
         if len(equivalent) > 1:
-            a.symmetry = find_symmetry(chosen[0], [h[0] for h in equivalent if h is not chosen], src, tgt, refiner, tol, L)
+            a.symmetry = find_symmetry(chosen[0], [h[0] for h in equivalent if h is not chosen], src, tgt, tol, L)
             notes.append(f"symmetric: {len(equivalent)} equivalent alignments ({a.symmetry['kind']})")
         if decided:
             worst = max(w for _, _, w in decided)
@@ -476,12 +476,11 @@ def validate(distinct: list, src: PoseCloud, tgt: PoseCloud, refiner: "Refiner",
     return a
 
 
-def find_symmetry(chosen: np.ndarray, others: list, src: PoseCloud, tgt: PoseCloud, refiner: "Refiner", tol: float,
-                  L: float) -> dict:
+def find_symmetry(chosen: np.ndarray, others: list, src: PoseCloud, tgt: PoseCloud, tol: float, L: float) -> dict:
     """The symmetry the equivalent alignments show, in the source pose's frame: its axis and a
     point on it (from the motions chosen^-1 @ other about the axis of the smallest turn), and its
-    order: 0 when a turn by half the smallest angle found is equivalent too and ICP leaves it there
-    (a body of revolution), else 360 / that angle rounded. Other symmetries (a cylinder's half
+    order: 0 when a turn by half the smallest angle found places the same surface too (a body of
+    revolution), else 360 / that angle rounded. Other symmetries (a cylinder's half
     turn about a transverse axis) are counted among the equivalent alignments, not described."""
     from scipy.spatial.transform import Rotation
     motions = [np.linalg.inv(chosen) @ m for m in others]
@@ -506,10 +505,9 @@ def find_symmetry(chosen: np.ndarray, others: list, src: PoseCloud, tgt: PoseClo
     from .triangulate import rotation_about_axis
     probe[:3, :3] = rotation_about_axis(0.5 * smallest, axis)
     probe[:3, 3] = centre - probe[:3, :3] @ centre
-    m, _, _ = refiner.refine(chosen @ probe)
-    turned = rotation_angle_deg(chosen[:3, :3].T @ m[:3, :3])
-    continuous = (abs(turned - 0.5 * smallest) < 0.25 * smallest
-                  and compare_placements(src, tgt, chosen, m, tol, L)[0] == "same")
+    # not refined: under a continuous symmetry ICP has no pull along it and drifts (the rendered
+    # vase of revolution drifted by 2 degrees and was taken for 48-fold)
+    continuous = compare_placements(src, tgt, chosen, chosen @ probe, tol, L)[0] == "same"
     order = 0 if continuous else max(2, int(round(360.0 / smallest)))
     kind = ("any turn about one axis: a body of revolution" if order == 0
             else f"{order}-fold about one axis")
