@@ -351,8 +351,7 @@ def surface_difference(points: np.ndarray, normals: np.ndarray, m_a: np.ndarray,
     to the surface the same cloud placed by m_a gives (the tangent plane of the nearest point within
     `overlap`; nan where there is none). Two equivalent alignments of a symmetric object give zero
     (to the noise), a feature that lands where the other placement has none gives its height."""
-    ra, rb = m_a[:3, :3], m_b[:3, :3]
-    pa, na, pb = apply(m_a, points), normals @ ra.T, apply(m_b, points)
+    pa, na, pb = apply(m_a, points), normals @ m_a[:3, :3].T, apply(m_b, points)
     d, j = cKDTree(pa).query(pb, distance_upper_bound=overlap, workers=_workers(len(pb)))
     ok = np.isfinite(d)
     r = np.full(len(pb), np.nan)
