@@ -146,6 +146,10 @@ class ScanJob:
         self.progress.step(note)
         return not self.done
 
+    def run(self) -> None:
+        while self.step():
+            pass
+
     def reconstruct(self, progress_stream=None, extra: dict | None = None) -> dict:
         rigmod.set_turntable_angle(0.0)
         secs = self.render_seconds[1:] or self.render_seconds  # first frame includes shader compilation

@@ -4,7 +4,7 @@ processes (`scan --jobs N`) or by the workers of a Dask cluster (`scan --schedul
 Every task is the project's own command, run in a fresh process (bpy is one per process and not for
 threads), and the result directory is the only thing tasks share (a network folder on a cluster):
 
-- prepare: `scan MESH --out D --frame-range 0:0 [--resume]` checks the mesh, plans the poses, and
+- prepare: `scan MESH --out D --frame-range 0:0 --resume` checks the mesh, plans the poses, and
   writes `truth.ply` and every pose's `scan_NN/scan.json`, once;
 - chunk: `scan MESH --out D --pose K --frame-range A:B --resume` renders turntable steps A to B-1
   of pose K (frames already on disk are reused, frames are written atomically);
@@ -285,7 +285,9 @@ def spread_scan(objects, out_dir, batch: bool, scan_argv: list[str], steps_per_p
         progress()
 
     for obj in objs:
-        submit("prepare", obj, ["--frame-range", "0:0", *(["--resume"] if resume else [])])
+        # always --resume: the client checked --out as the local batch does (empty, or --resume given), and a
+        # prepare retried after its worker died finds what the killed run wrote and checks it, not refuses it
+        submit("prepare", obj, ["--frame-range", "0:0", "--resume"])
     try:
         while tasks:
             for f in backend.wait(list(tasks)):
