@@ -382,7 +382,7 @@ def _spread(args, objects, batch: bool, preset: dict) -> int:
 
     try:
         objs = distribute.spread_scan(objects, args.out, batch, _task_argv(build_parser(), args), steps, backend,
-                                      args.chunk_frames or distribute.default_chunk_steps(steps, jobs), args.resume,
+                                      args.chunk_frames or distribute.default_chunk_steps(steps, jobs),
                                       not args.no_reconstruct, sys.stderr, on_done)
     finally:
         backend.close()

@@ -99,8 +99,9 @@ class ScanSession:
         if self.import_result and report.get("accuracy") and (out / "truth.ply").exists():
             from .result_import import import_result
             import_result(self.scene, out, self.settings.result_layout)
+        points = report.get("points") or {}  # a merge's count, else one pose's after clean-up
         self._show(f"Done: {self.job.n_poses} pose(s), {self.total} frames, "
-                   f"{(report.get('points') or {}).get('merged', (report.get('points') or {}).get('after_cluster_filter', '?'))} points")
+                   f"{points.get('merged', points.get('after_cluster_filter', '?'))} points")
         return report
 
 

@@ -247,7 +247,7 @@ def _steps(n: int, per_chunk: int) -> list[range]:
 
 
 def spread_scan(objects, out_dir, batch: bool, scan_argv: list[str], steps_per_pose: int, backend,
-                chunk_steps: int | None = None, resume: bool = False, reconstruct: bool = True,
+                chunk_steps: int | None = None, reconstruct: bool = True,
                 stream=None, on_done=None) -> list[_Object]:
     """Scan `objects` ((name, spec) pairs; into out_dir/NAME for a batch, out_dir for one) as tasks on
     `backend`. `scan_argv`: the scan command's own options, passed to every task. `on_done(obj,
