@@ -152,13 +152,9 @@ class ScanJob:
 
     def reconstruct(self, progress_stream=None, extra: dict | None = None) -> dict:
         rigmod.set_turntable_angle(0.0)
-        secs = self.render_seconds[1:] or self.render_seconds  # first frame includes shader compilation
-        capture = {"frames_rendered": self.rendered, "frames_reused": self.reused,
-                   "first_frame_s": round(self.render_seconds[0], 3) if self.render_seconds else None,
-                   "seconds_per_frame": round(float(np.mean(secs)), 3) if secs else None,
-                   "engine": self.scene.render.engine}
         return pipeline.reconstruct(self.scan_dir, self.preset, out_dir=self.out_dir, progress_stream=progress_stream,
-                                    timer=self.timer, builder=self.builder, extra={"capture": capture, **(extra or {})})
+                                    timer=self.timer, builder=self.builder,
+                                    extra={"capture": capture_summary([self], self.scene.render.engine), **(extra or {})})
 
 
 class ObjectScan:
@@ -270,13 +266,29 @@ class ObjectScan:
         if self.plan is None:
             return self.job.reconstruct(progress_stream, extra)
         self._place(0)
-        capture = [{"scan": j.scan_dir.name, "frames_rendered": j.rendered, "frames_reused": j.reused,
-                    "seconds_per_frame": round(float(np.mean(j.render_seconds)), 3) if j.render_seconds else None}
-                   for j in self.jobs]
         return pipeline.reconstruct(self.out_dir, self.preset, out_dir=self.out_dir, progress_stream=progress_stream,
-                                    extra={**(extra or {}), "capture": {"engine": self.scene.render.engine,
-                                                                        "poses": capture}},
+                                    extra={**(extra or {}), "capture": capture_summary(self.jobs, self.scene.render.engine)},
                                     registration=registration)
+
+
+def capture_summary(jobs, engine: str) -> dict:
+    """report.json `capture`: frames rendered and reused, and the render time apart from the
+    first frame this process rendered, which includes Eevee's shader compilation (paid once per
+    process: each pose's own first frame shows whether a later pose paid it again)."""
+    secs = [s for j in jobs for s in j.render_seconds]
+    rest = secs[1:] or secs
+    per_frame = float(np.median(rest)) if rest else None
+    out = {"engine": engine, "frames_rendered": sum(j.rendered for j in jobs), "frames_reused": sum(j.reused for j in jobs),
+           "first_frame_s": round(secs[0], 3) if secs else None,
+           "seconds_per_frame": round(float(np.mean(rest)), 3) if rest else None,
+           "shader_compile_s": round(max(0.0, secs[0] - per_frame), 3) if len(secs) > 1 else None,
+           "render_total_s": round(float(np.sum(secs)), 3)}
+    if len(jobs) > 1:
+        out["poses"] = [{"scan": j.scan_dir.name, "frames_rendered": j.rendered, "frames_reused": j.reused,
+                         "first_frame_s": round(j.render_seconds[0], 3) if j.render_seconds else None,
+                         "seconds_per_frame": round(float(np.mean(j.render_seconds[1:] or j.render_seconds)), 3)
+                         if j.render_seconds else None} for j in jobs]
+    return out
 
 
 FRAME_DATETIME = "2000:01:01 00:00:00"

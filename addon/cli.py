@@ -267,8 +267,15 @@ def _summary(report: dict, out: Path) -> str:
                      f"{'passes' if acc['passes_report_rule'] else 'FAILS'} the 2020 report's rule")
     cap = report.get("capture")
     if cap and cap.get("seconds_per_frame") is not None:
+        compile_s = cap.get("shader_compile_s")
         lines.append(f"  capture: {cap['frames_rendered']} frames rendered, {cap['frames_reused']} reused, "
-                     f"{cap['seconds_per_frame']:.2f} s per frame ({cap['engine']}), first frame {cap['first_frame_s']:.1f} s")
+                     f"{cap['seconds_per_frame']:.2f} s per frame ({cap['engine']}); the process's first frame "
+                     f"{cap['first_frame_s']:.1f} s" + (f" (about {compile_s:.1f} s of it shader compilation, paid once)"
+                                                        if compile_s is not None else ""))
+        for p in cap.get("poses", []):
+            if p["first_frame_s"] is not None:
+                lines.append(f"    {p['scan']}: {p['frames_rendered']} rendered, first frame {p['first_frame_s']:.2f} s, "
+                             f"then {p['seconds_per_frame']:.2f} s per frame")
     lines.append("  stage timings (s): " + ", ".join(f"{k} {v:.2f}" for k, v in report["timings_s"].items()))
     lines.append(f"  points: {report['points']}")
     if report.get("mesh"):
@@ -529,10 +536,15 @@ def _bench(args) -> int:
     if args.eevee:
         from ..core.presets import load_preset, with_overrides
         from ..core.scan_format import write_json_atomic
-        from .eevee_bench import VARIANTS, eevee_timing
+        from .eevee_bench import FORMATS, VARIANTS, eevee_timing, frame_format_timing, resolution_timing
         preset = with_overrides(load_preset("default"), **{"capture.resolution_percent": args.resolution})
         eevee = eevee_timing(preset, angles=(0.0, 40.0) if args.tiny else (0.0, 37.0),
                              variants=VARIANTS[:3] if args.tiny else VARIANTS, progress_stream=sys.stderr)
+        eevee["frame_formats"] = frame_format_timing(preset, angles=(0.0,) if args.tiny else (0.0, 37.0),
+                                                     formats=FORMATS[:2] if args.tiny else FORMATS,
+                                                     progress_stream=sys.stderr)
+        eevee["resolutions"] = resolution_timing(preset, percents=(10,) if args.tiny else (30, 50, 60, 100),
+                                                 angles=(0.0,) if args.tiny else (0.0, 37.0), progress_stream=sys.stderr)
         eevee["created"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
         args.out.mkdir(parents=True, exist_ok=True)
         write_json_atomic(eevee_json, eevee)

@@ -17,6 +17,7 @@ import bpy
 import numpy as np
 
 from ..core.detect import detect_frame
+from ..core.errors import InputError
 from ..core.images import read_raw
 from . import rig as rigmod
 from .capture import _quiet_stdout, reset_scene
@@ -165,3 +166,130 @@ def _agreement(reference, stripes) -> dict:
     rms = float(np.sqrt(np.mean(np.square(diffs)))) if diffs else None
     return {"stripe_rms_px": None if rms is None else round(rms, 4),
             "rows_differing_pct": round(100.0 * only / max(1, total), 2)}
+
+
+# Frame formats a scan could write: name, description, (file_format, color_depth, codec or PNG
+# compression, view transform), the scan.json image.encoding of the result.
+FORMATS = (
+    ("tiff16-none", "TIFF 16-bit linear, uncompressed", ("TIFF", "16", "NONE", "Raw"), "linear"),
+    ("tiff16-deflate", "TIFF 16-bit linear, deflate (the rig's default)", ("TIFF", "16", "DEFLATE", "Raw"), "linear"),
+    ("tiff16-lzw", "TIFF 16-bit linear, LZW", ("TIFF", "16", "LZW", "Raw"), "linear"),
+    ("tiff16-packbits", "TIFF 16-bit linear, PackBits", ("TIFF", "16", "PACKBITS", "Raw"), "linear"),
+    ("png16", "PNG 16-bit linear, compression 15 %", ("PNG", "16", 15, "Raw"), "linear"),
+    ("png8-srgb", "PNG 8-bit sRGB (view transform Standard), compression 15 %", ("PNG", "8", 15, "Standard"), "srgb"),
+    ("tiff8-srgb-none", "TIFF 8-bit sRGB, uncompressed", ("TIFF", "8", "NONE", "Standard"), "srgb"),
+)
+
+
+def _format(scene, spec) -> str:
+    fmt, depth, codec, view = spec
+    img = scene.render.image_settings
+    img.file_format, img.color_mode, img.color_depth = fmt, "RGB", depth
+    if fmt == "TIFF":
+        img.tiff_codec = codec
+    else:
+        img.compression = int(codec)
+    scene.view_settings.view_transform = view
+    return ".png" if fmt == "PNG" else ".tif"
+
+
+def frame_format_timing(preset: dict, angles=(0.0, 37.0), formats=FORMATS, progress_stream=None,
+                        read_repeats: int = 5) -> dict:
+    """For each frame format: Eevee's seconds per frame rendering and writing it (first render of
+    the process excluded: shader compilation), bytes on disk, seconds to read a frame back
+    (core.images.read_raw, from the page cache, best of `read_repeats`) and to detect its stripe,
+    and the stripe's agreement with the uncompressed 16-bit frames (8-bit quantisation shows)."""
+    import os
+    scene = reset_scene()
+    ob = rigmod.mesh_object_from_file("suzanne")
+    preset = {**preset, "capture": {**preset["capture"], "engine": "eevee"}}
+    geo = rigmod.create_rig(scene, ob, preset)
+    w, h = geo.camera.width, geo.camera.height
+    settings = preset["reconstruct"]
+    out, stripes_by = [], {}
+    with tempfile.TemporaryDirectory() as tmp:
+        warm = True
+        for name, description, spec, encoding in formats:
+            rigmod.configure_render(scene, preset, w, h)
+            try:
+                ext = _format(scene, spec)
+            except (TypeError, AttributeError, ValueError) as exc:
+                out.append({"name": name, "description": description, "error": str(exc)})
+                continue
+            times, paths = [], []
+            for i, angle in enumerate(((angles[0],) if warm else ()) + tuple(angles)):
+                rigmod.set_turntable_angle(angle)
+                path = Path(tmp) / f"{name}_{i}{ext}"
+                scene.render.filepath = str(path)
+                t0 = time.perf_counter()
+                with _quiet_stdout():
+                    bpy.ops.render.render(write_still=True, scene=scene.name)
+                if warm and i == 0:
+                    continue
+                times.append(time.perf_counter() - t0)
+                paths.append(path)
+            warm = False
+            read, det, stripes = [], [], []
+            try:
+                read_raw(paths[0], w, h, encoding)
+            except InputError as exc:  # a format this project's reader cannot decode (no codec installed)
+                out.append({"name": name, "description": description, "render_and_write_s": round(float(np.mean(times)), 3),
+                            "bytes_per_frame": int(np.mean([os.path.getsize(p) for p in paths])), "error": str(exc)})
+                continue
+            for _ in range(read_repeats):
+                for p in paths:
+                    t0 = time.perf_counter()
+                    raw = read_raw(p, w, h, encoding)
+                    t1 = time.perf_counter()
+                    s = detect_frame(raw, settings)
+                    read.append(t1 - t0)
+                    det.append(time.perf_counter() - t1)
+                    if len(stripes) < len(paths):
+                        stripes.append(s)
+            entry = {"name": name, "description": description, "encoding": encoding,
+                     "render_and_write_s": round(float(np.mean(times)), 3),
+                     "bytes_per_frame": int(np.mean([os.path.getsize(p) for p in paths])),
+                     "read_ms": round(1e3 * float(np.min(read)), 2), "detect_ms": round(1e3 * float(np.min(det)), 2),
+                     "points": int(sum(len(s) for s in stripes))}
+            stripes_by[name] = stripes
+            if name != "tiff16-none" and "tiff16-none" in stripes_by:
+                entry.update(_agreement(stripes_by["tiff16-none"], stripes))
+            out.append(entry)
+            if progress_stream is not None:
+                print(f"frame format {name}: {entry['render_and_write_s']:.2f} s render+write, "
+                      f"{entry['bytes_per_frame'] / 1e6:.2f} MB, read {entry['read_ms']} ms", file=progress_stream, flush=True)
+    rigmod.set_turntable_angle(0.0)
+    return {"image": [w, h], "angles": list(angles), "blender": bpy.app.version_string, "formats": out}
+
+
+def resolution_timing(preset: dict, percents=(30, 50, 60, 100), angles=(0.0, 37.0), progress_stream=None) -> dict:
+    """Eevee's seconds per frame at each resolution percentage of the preset's image (the rig's
+    render configuration and samples; the process's first render, shader compilation, excluded
+    and reported apart as `first_frame_s`)."""
+    scene = reset_scene()
+    ob = rigmod.mesh_object_from_file("suzanne")
+    preset = {**preset, "capture": {**preset["capture"], "engine": "eevee"}}
+    geo = rigmod.create_rig(scene, ob, preset)
+    cap = preset["capture"]
+    out, first = [], None
+    with tempfile.TemporaryDirectory() as tmp:
+        for pct in percents:
+            w, h = round(cap["resolution_x"] * pct / 100), round(cap["resolution_y"] * pct / 100)
+            rigmod.configure_render(scene, preset, w, h)
+            times = []
+            for i, angle in enumerate(((angles[0],) if first is None else ()) + tuple(angles)):
+                rigmod.set_turntable_angle(angle)
+                scene.render.filepath = str(Path(tmp) / f"r{pct}_{i}.tif")
+                t0 = time.perf_counter()
+                with _quiet_stdout():
+                    bpy.ops.render.render(write_still=True, scene=scene.name)
+                if first is None:
+                    first = time.perf_counter() - t0
+                    continue
+                times.append(time.perf_counter() - t0)
+            out.append({"resolution_pct": pct, "image": [w, h], "seconds_per_frame": round(float(np.mean(times)), 3)})
+            if progress_stream is not None:
+                print(f"eevee {pct} % ({w}x{h}): {out[-1]['seconds_per_frame']:.2f} s/frame", file=progress_stream, flush=True)
+    rigmod.set_turntable_angle(0.0)
+    return {"blender": bpy.app.version_string, "samples": int(cap.get("samples", 4)), "first_frame_s": round(first, 3),
+            "resolutions": out}

@@ -195,13 +195,41 @@ def run_bench(mesh: TriMesh, out_dir, spec: dict, presets=("default", "report-20
     ratio = None
     if "default" in by and "report-2020" in by and by["default"]["reconstruct_s"]:
         ratio = round(by["report-2020"]["reconstruct_s"] / by["default"]["reconstruct_s"], 2)
+    bench_wait = user_wait(by.get("default"), eevee, winfo)
     bench = {"format": BENCH_FORMAT, "version": BENCH_VERSION, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
              "machine": {**machine_info(), "threads_used": os.cpu_count()}, "workload": winfo, "presets": results,
              "ratio_report2020_over_default": ratio, "in_process_frame": frame_cost, "evaluate": ev,
-             "eevee": eevee}
+             "eevee": eevee, "user_wait": bench_wait, "report_2020_published": REPORT_2020_PUBLISHED}
     write_json_atomic(out_dir / "bench.json", bench)
     (out_dir / "bench.md").write_text(markdown(bench))
     return bench
+
+
+# The 2020 report's own times (DESIGN.md section 2): point cloud generation start to mesh on disk,
+# ONE pose a scan, on a 4-core i7-2600K; Suzanne ("monkey") took 101 s, the others 29.1-89.7 s.
+REPORT_2020_PUBLISHED = {"cpu": "Intel i7-2600K", "cores": 4, "seconds_per_pose": {"min": 29.1, "max": 101.0, "suzanne": 101.0}}
+
+
+def user_wait(default: dict | None, eevee: dict | None, workload: dict) -> dict | None:
+    """What a user waits for, scanning the workload's object in Blender with the default preset:
+    the render (Eevee's seconds per frame at the rig's settings, from `bench --eevee`, times the
+    frames, plus the first frame's shader compilation, paid once per process), the reconstruction
+    and the evaluation (this run's default preset). None without Eevee's timing or the default."""
+    if default is None or not eevee:
+        return None
+    rig = next((v for v in eevee.get("variants", []) if v.get("name") == "rig-4-samples" and "seconds_per_frame" in v), None)
+    if rig is None:
+        return None
+    frames = int(workload["poses"]) * int(workload["frames"])
+    first = (eevee.get("resolutions") or {}).get("first_frame_s")
+    compile_s = max(0.0, first - rig["seconds_per_frame"]) if first is not None else None
+    render = rig["seconds_per_frame"] * frames + (compile_s or 0.0)
+    evaluate_s = default["stages_s"].get("evaluate", 0.0)
+    total = render + default["reconstruct_s"] + evaluate_s
+    return {"frames": frames, "eevee_seconds_per_frame": rig["seconds_per_frame"], "eevee_image": eevee.get("image"),
+            "shader_compile_s": None if compile_s is None else round(compile_s, 2), "render_s": round(render, 1),
+            "reconstruct_s": default["reconstruct_s"], "evaluate_s": evaluate_s, "total_s": round(total, 1),
+            "render_share_pct": round(100.0 * render / total, 2) if total else None}
 
 
 def markdown(bench: dict) -> str:
@@ -219,6 +247,19 @@ def markdown(bench: dict) -> str:
               f"In-process cost per frame (detect + triangulate, frame in memory): mean {f['mean_ms']} ms, "
               f"detection p95 {f['detect_p95_ms']} ms, over {f['frames']} frames",
               f"evaluate: {e['mesh_vertices']} vertices vs {e['truth_faces']} faces in {e['seconds']} s"]
+    u = bench.get("user_wait")
+    if u:
+        pub = bench["report_2020_published"]
+        lines += ["", f"What a user waits for, a default {w['poses']}-pose scan of {w['object']} ({u['frames']} frames):",
+                  "", "| stage | seconds |", "|---|---|",
+                  f"| render: {u['frames']} x {u['eevee_seconds_per_frame']:.2f} s (Eevee, rig settings)"
+                  f" + shader compilation {_num(u['shader_compile_s'], 1)} s once | {u['render_s']:.0f} |",
+                  f"| reconstruction (default preset) | {u['reconstruct_s']:.1f} |", f"| evaluation | {u['evaluate_s']:.2f} |",
+                  f"| total | {u['total_s']:.0f} ({u['render_share_pct']:.1f} % render) |", "",
+                  f"The 2020 report's published times: {pub['seconds_per_pose']['min']}-{pub['seconds_per_pose']['max']} s "
+                  f"for ONE pose (Suzanne {pub['seconds_per_pose']['suzanne']} s) on a {pub['cores']}-core {pub['cpu']}, "
+                  f"reconstruction only; here {bench['presets'][0]['reconstruct_s']:.1f} s for {w['poses']} poses on "
+                  f"{m['cores']} cores ({bench['presets'][0]['reconstruct_s'] / max(1, w['poses']):.1f} s a pose)."]
     if bench.get("eevee"):
         lines += ["", "Eevee seconds per frame at {}x{} (first frame excluded):".format(*bench["eevee"]["image"]), "",
                   "| settings | s/frame | stripe vs reference (px RMS) | rows with a stripe in only one (%) | changes |",
@@ -229,6 +270,23 @@ def markdown(bench: dict) -> str:
                 continue
             lines.append(f"| {v['name']} | {v['seconds_per_frame']:.2f} | {_num(v.get('stripe_rms_px'), 3)} | "
                          f"{_num(v.get('rows_differing_pct'), 1)} | {v['description']} |")
+        res = bench["eevee"].get("resolutions")
+        if res:
+            lines += ["", f"Eevee seconds per frame by resolution (rig settings, {res['samples']} samples; the process's "
+                      f"first frame, with shader compilation: {res['first_frame_s']:.1f} s):", "",
+                      "| resolution % | image | s/frame |", "|---|---|---|"]
+            lines += [f"| {r['resolution_pct']} | {r['image'][0]}x{r['image'][1]} | {r['seconds_per_frame']:.2f} |"
+                      for r in res["resolutions"]]
+        fmts = bench["eevee"].get("frame_formats")
+        if fmts:
+            lines += ["", "Frame formats (Eevee render + write, disk, read back by this project's reader from the page "
+                      "cache, stripe vs the uncompressed 16-bit frame):", "",
+                      "| format | render+write s | MB a frame | read ms | detect ms | stripe RMS px | note |",
+                      "|---|---|---|---|---|---|---|"]
+            for f in fmts["formats"]:
+                lines.append(f"| {f['name']} | {f['render_and_write_s']:.2f} | {f['bytes_per_frame'] / 1e6:.2f} | "
+                             f"{_num(f.get('read_ms'), 1)} | {_num(f.get('detect_ms'), 1)} | {_num(f.get('stripe_rms_px'), 4)} | "
+                             f"{f.get('error', f['description'])} |")
     return "\n".join(lines) + "\n"
 
 

@@ -121,7 +121,9 @@ def _read_tiff(path: Path, layout: TiffLayout | None = None) -> np.ndarray:
     layout = layout or tiff_layout(path)
     if layout.offset is None:
         import tifffile
-        return tifffile.imread(path, key=0)
+        # one thread: the reader already decodes frames in parallel threads, and tifffile's own pool of
+        # threads per frame made a deflate frame of Blender's (21 strips) slower: 32 -> 21 ms at 1152x648
+        return tifffile.imread(path, key=0, maxworkers=1)
     # uncompressed and contiguous: map the file, pre-faulted in one call, instead of copying it (the
     # pixels are a read-only view of the page cache; about 2 ms less a 4.5 MB frame, `make bench`)
     import mmap

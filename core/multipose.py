@@ -58,6 +58,23 @@ def nominal_prior(scans) -> list | None:
     return [nominal_transform(r, rots[0]) for r in rots]
 
 
+def clean_pose(scan, raw, settings: dict, skip: int):
+    """Filter and normals of one pose's raw cloud, its local sampling gap and its stripe support
+    points (the single-pose steps of core.pipeline), with their stage times."""
+    from . import pipeline as pl
+    part = StageTimer()
+    with part.stage("filter"):
+        scale, link = pl.sampling_distances(raw, scan, skip)
+        c, n_counts = pl.clean_cloud(raw, settings, scale, link)
+    with part.stage("normals"):
+        nrm = pl.cloud_normals(c, settings, scale)
+    along = cloudmod.mean_spacing(c.points)
+    gap = pl.LocalGap(scan, along, pl.frame_step_rad(scan, skip), pl.fill_spacing(c.points, along, settings))
+    with part.stage("filter"):
+        support = pl.stripe_support(c.points, c.frame, c.cut, nrm, gap.along, link, settings)
+    return c, nrm, gap, support, n_counts, part
+
+
 def reconstruct_poses(scan_dirs, preset: dict, out_dir, truth_path=None, progress_stream=None,
                       timer: StageTimer | None = None, until: str = "mesh", extra: dict | None = None,
                       registration: dict | None = None) -> dict:
@@ -81,39 +98,24 @@ def reconstruct_poses(scan_dirs, preset: dict, out_dir, truth_path=None, progres
     out_dir = Path(out_dir) if out_dir else scan_dirs[0].parent
     out_dir.mkdir(parents=True, exist_ok=True)
     skip = int(settings.get("image_skip", 1))
-    builders, raws = [], []
-
-    def clean(k):  # filter and normals of pose k, in a thread while the next pose's frames are read
-        part = StageTimer()
-        scan, raw = scans[k], raws[k]
-        with part.stage("filter"):
-            scale, link = pl.sampling_distances(raw, scan, skip)
-            c, n_counts = pl.clean_cloud(raw, settings, scale, link)
-        with part.stage("normals"):
-            nrm = pl.cloud_normals(c, settings, scale)
-        along = cloudmod.mean_spacing(c.points)
-        gap = pl.LocalGap(scan, along, pl.frame_step_rad(scan, skip), pl.fill_spacing(c.points, along, settings))
-        with part.stage("filter"):
-            support = pl.stripe_support(c.points, c.frame, c.cut, nrm, gap.along, link, settings)
-        return c, nrm, gap, support, {"detected": builders[k].points_detected, **n_counts}, part
 
     from concurrent.futures import ThreadPoolExecutor
+    builders = [pl.CloudBuilder(scan, settings, timer, layouts, merge=True) for scan in scans]
     with ThreadPoolExecutor(max_workers=1) as post:
         cleaned = []
         for k, (d, scan) in enumerate(zip(scan_dirs, scans)):
-            b = pl.CloudBuilder(scan, settings, timer, layouts, merge=True)
+            b = builders[k]
             frames = scan.frames[::skip]
             b.read_and_add_all(frames, Progress(len(frames), f"{d.name} frame", progress_stream, every=max(1, len(frames) // 10)))
             raw = b.cloud()
             if len(raw) == 0:
                 raise InputError(f"no laser stripe found in any of {b.frames_done} frames", d)
-            builders.append(b)
-            raws.append(raw)
-            cleaned.append(post.submit(clean, k))
+            cleaned.append(post.submit(clean_pose, scan, raw, settings, skip))  # while the next pose's frames are read
         with timer.stage("wait"):
             results = [f.result() for f in cleaned]
     clouds, normals, gaps, counts, supports = [], [], [], [], []
-    for c, nrm, gap, support, n_counts, part in results:  # stage times summed over the poses' threads
+    for b, (c, nrm, gap, support, n_counts, part) in zip(builders, results):  # stage times summed over the poses
+        n_counts = {"detected": b.points_detected, **n_counts}
         for name, seconds in part.seconds.items():
             timer.add(name, seconds)
         clouds.append(c)

@@ -93,7 +93,7 @@ class CloudBuilder:
         with (timer or self.timer).stage("decode"):
             return self.load(off)
 
-    def _color(self, frame):
+    def laser_color(self, frame):
         return self.scan.laser(frame.laser_id).color if frame.laser_id is not None else (1.0, 0.0, 0.0)
 
     def detect(self, frame, image: RawFrame, timer: StageTimer | None = None):
@@ -102,7 +102,7 @@ class CloudBuilder:
         timer = timer or self.timer
         background = self.background(frame, timer)
         with timer.stage("detect"):
-            return detect_frame(image, self._detect_settings, background, self._color(frame))
+            return detect_frame(image, self._detect_settings, background, self.laser_color(frame))
 
     def add_frame(self, frame, image: RawFrame | np.ndarray) -> int:
         """Detect the stripe in one frame: as stored (RawFrame, from disk) or as linear float RGB
@@ -112,9 +112,10 @@ class CloudBuilder:
             image = RawFrame(np.asarray(image), 1.0)
         return self._accept(frame, image, self.detect(frame, image))
 
-    def _accept(self, frame, image: RawFrame, stripes, saturated: float | None = None) -> int:
+    def _accept(self, frame, image: RawFrame | None, stripes, saturated: float | None = None,
+                peak: float | None = None) -> int:
         """Book one detected frame, in frame order: content checks, points pending triangulation."""
-        self.checks.frame(frame, self.scan.frame_path(frame), image, len(stripes), self._color(frame), saturated)
+        self.checks.frame(frame, self.scan.frame_path(frame), image, len(stripes), self.laser_color(frame), saturated, peak)
         self.points_detected += len(stripes)
         if len(stripes):
             self._pending.append((frame, stripes))
@@ -161,43 +162,42 @@ class CloudBuilder:
         return self.add_frame(frame, image)
 
     def read_and_add_all(self, frames, progress: Progress | None = None, workers: int = 2) -> None:
-        """Add frames from disk: `workers` threads read and detect the next frames (file reads,
-        zlib and numpy release the GIL) while this thread books them in order; at most
-        2 x workers frames are held at once. The decode and detect stage times are summed over
-        the threads; `wait` is the time this thread spent waiting for them."""
+        """Add frames from disk: `workers` threads read and detect the next frames (read_and_detect;
+        file reads, zlib and numpy release the GIL) while this thread books them in order; at most
+        2 x workers frames are in flight. The decode, detect and checks stage times are summed over
+        the threads; `wait` is the time this thread spent waiting for them. (Worker processes
+        instead of threads read the 3 x 400 frames of `make bench` in 4.2 s instead of 8.0, but
+        gained nothing in the whole reconstruction, where the previous pose's clean-up shares
+        the two cores: measured 2026-12-16.)"""
+        results = self._threaded(frames, workers, read_and_detect)
+        while True:
+            with self.timer.stage("wait"):
+                item = next(results, None)
+            if item is None:
+                break
+            frame, stripes, saturated, peak, seconds = item
+            for name, s in seconds.items():
+                self.timer.add(name, s)
+            self._accept(frame, None, stripes, saturated, peak)
+            if progress is not None:
+                progress.step()
+
+    def _threaded(self, frames, workers: int, work):
         from collections import deque
         from concurrent.futures import ThreadPoolExecutor
-
-        from .validate import saturated_fraction
-
-        def work(f):
-            timer = StageTimer()
-            with timer.stage("decode"):
-                image = self.load(f)
-            stripes = self.detect(f, image, timer)
-            with timer.stage("checks"):
-                saturated = saturated_fraction(image)
-            return image, stripes, saturated, timer
-
         pending = deque()
         todo = iter(frames)
         with ThreadPoolExecutor(max_workers=workers) as pool:
             for f in todo:
-                pending.append((f, pool.submit(work, f)))
+                pending.append((f, pool.submit(work, self, f)))
                 if len(pending) >= 2 * workers:
                     break
             while pending:
                 frame, future = pending.popleft()
                 nxt = next(todo, None)
                 if nxt is not None:
-                    pending.append((nxt, pool.submit(work, nxt)))
-                with self.timer.stage("wait"):
-                    image, stripes, saturated, timer = future.result()
-                for name, seconds in timer.seconds.items():
-                    self.timer.add(name, seconds)
-                self._accept(frame, image, stripes, saturated)
-                if progress is not None:
-                    progress.step()
+                    pending.append((nxt, pool.submit(work, self, nxt)))
+                yield (frame, *future.result())
 
     def cloud(self) -> Cloud:
         self._triangulate_pending()
@@ -205,6 +205,20 @@ class CloudBuilder:
             return Cloud()
         cols = list(zip(*self._parts))
         return Cloud(*(np.concatenate(c) for c in cols))
+
+
+def read_and_detect(builder: CloudBuilder, frame):
+    """One frame from disk: its stripe points, its saturated fraction and (when it has no stripe)
+    its brightest laser intensity, with the stage times (decode, detect, checks)."""
+    from .validate import brightest_laser, saturated_fraction
+    timer = StageTimer()
+    with timer.stage("decode"):
+        image = builder.load(frame)
+    stripes = builder.detect(frame, image, timer)
+    with timer.stage("checks"):
+        saturated = saturated_fraction(image)
+        peak = brightest_laser(image, builder.laser_color(frame)) if len(stripes) == 0 else None
+    return stripes, saturated, peak, dict(timer.seconds)
 
 
 def _angle_key(angle_deg: float) -> float:

@@ -319,10 +319,12 @@ class FrameChecks:
     points_outside: int = 0
     stripe_points: dict = field(default_factory=dict)  # laser id -> [(frame index, stripe points)], in frame order
 
-    def frame(self, frame, path, image, stripes: int, color=(1.0, 0.0, 0.0), saturated: float | None = None) -> None:
+    def frame(self, frame, path, image, stripes: int, color=(1.0, 0.0, 0.0), saturated: float | None = None,
+              peak: float | None = None) -> None:
         """Flag a saturated frame, or note one without a stripe (summary() decides whether that was
-        expected). `image` is the frame as stored (core.images.RawFrame); `saturated` its
-        saturated_fraction when already measured (the reader threads do)."""
+        expected). `image` is the frame as stored (core.images.RawFrame; None when the measures
+        below are given); `saturated` its saturated_fraction and `peak` its brightest_laser when
+        already measured (the frame readers do)."""
         saturated = saturated_fraction(image) if saturated is None else saturated
         self.stripe_points.setdefault(frame.laser_id, []).append((int(frame.index), int(stripes)))
         base = {"frame": int(frame.index), "file": str(path)}
@@ -332,9 +334,7 @@ class FrameChecks:
                                   "expected": f"under {100 * SATURATED_FRACTION:.0f} % (lower the exposure or "
                                               "laser power)"})
         elif stripes == 0:
-            from .detect import stripe_intensity
-            intensity = stripe_intensity(image.linear(), None, color)
-            peak = float(intensity.max()) if intensity.size else 0.0
+            peak = brightest_laser(image, color) if peak is None else peak
             self.problems.append({**base, "problem": "no_laser",
                                   "found": f"no stripe (brightest laser intensity {peak:.3g}, threshold "
                                            f"{self.threshold})", "laser_id": frame.laser_id})
@@ -395,6 +395,14 @@ class FrameChecks:
                 "why": (f"the stripe fades out beside them (on one side at least, under {100 * FADED_STRIPE_FRACTION:.0f} % of "
                         "the median stripe): the laser sheet misses the object or grazes an edge there")}
         return out
+
+
+def brightest_laser(image, color=(1.0, 0.0, 0.0)) -> float:
+    """The frame's largest stripe intensity (core.detect.stripe_intensity), for the message of a
+    frame in which no stripe was found."""
+    from .detect import stripe_intensity
+    intensity = stripe_intensity(image.linear(), None, color)
+    return float(intensity.max()) if intensity.size else 0.0
 
 
 def saturated_fraction(image) -> float:

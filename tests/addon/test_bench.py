@@ -37,3 +37,19 @@ def test_eevee_timing_compares_each_variant_with_the_reference_stripe():
     assert ref["name"] == "reference-16-samples" and fast["name"] == "rig-4-samples"
     assert ref["points"] > 0 and fast["points"] > 0 and ref["seconds_per_frame"] > 0
     assert fast["stripe_rms_px"] is not None and 0 <= fast["rows_differing_pct"] <= 100
+
+
+@pytest.mark.render
+def test_frame_formats_and_resolutions_are_timed_read_back_and_compared():
+    from turntable_scanner.addon.eevee_bench import FORMATS, frame_format_timing, resolution_timing
+    from turntable_scanner.core.presets import load_preset, with_overrides
+    preset = with_overrides(load_preset("default"), **{"capture.resolution_percent": 8, "capture.samples": 1})
+    formats = frame_format_timing(preset, angles=(0.0,), formats=FORMATS[:2], read_repeats=2)["formats"]
+    none, deflate = formats
+    assert (none["name"], deflate["name"]) == ("tiff16-none", "tiff16-deflate")
+    assert none["bytes_per_frame"] > deflate["bytes_per_frame"] > 0  # deflate shrinks a mostly dark frame
+    assert none["read_ms"] > 0 and deflate["points"] == none["points"] > 0
+    assert deflate["stripe_rms_px"] == 0.0  # lossless: the same stripe
+    res = resolution_timing(preset, percents=(5, 8), angles=(0.0,))
+    assert [r["image"] for r in res["resolutions"]] == [[96, 54], [154, 86]]
+    assert res["first_frame_s"] > 0 and all(r["seconds_per_frame"] > 0 for r in res["resolutions"])
