@@ -67,6 +67,16 @@ RANSAC_SAMPLES = 20_000
 RANSAC_HYPOTHESES = 6
 
 
+def alternate_stripes(frame: np.ndarray) -> np.ndarray:
+    """Every other stripe of a cloud: True on the points of even turntable steps, counted in steps
+    of the frames used (a scan reconstructed with every 2nd frame, `image_skip` 2, has points
+    on even frame indices only: its steps are 2 apart)."""
+    frame = np.asarray(frame, np.int64)
+    used = np.unique(frame)
+    step = int(np.gcd.reduce(np.diff(used))) if len(used) > 1 else 1
+    return (frame // max(step, 1)) % 2 == 0
+
+
 @dataclass
 class PoseCloud:
     points: np.ndarray
@@ -82,7 +92,7 @@ class PoseCloud:
         Computed once per L."""
         key = ("noise", L)
         if key not in self._down:
-            half = (self.frame if self.frame is not None else np.arange(len(self.points))) % 2 == 0
+            half = alternate_stripes(self.frame if self.frame is not None else np.arange(len(self.points)))
             voxel = ICP_LEVELS[-1][0] * L
             a, _ = voxel_down(self.points[half], self.normals[half], voxel)
             b, bn = voxel_down(self.points[~half], self.normals[~half], voxel)

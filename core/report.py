@@ -14,78 +14,106 @@ from .evaluate import point_to_mesh
 from .mesh_io import TriMesh
 
 
-def _png(fig) -> str:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100, bbox_inches="tight")
-    import matplotlib.pyplot as plt
-    plt.close(fig)
-    return base64.b64encode(buf.getvalue()).decode()
-
-
 def _figures(report: dict, truth: TriMesh, mesh: TriMesh) -> list[tuple[str, str]]:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    """(title, HTML) of the error histograms (inline SVG) and the front-view heat maps (PNG). Drawn
+    without pyplot: its import and a figure of 200k faces took 10-25 s a report on 2 cores (the
+    largest part of a small scan's wait, and of the test suite's)."""
     L = report["accuracy"]["longest_axis"]
     tol = report["accuracy"]["threshold"]
     fwd = point_to_mesh(mesh.vertices, truth)
     bwd = point_to_mesh(truth.vertices, mesh)
-    figs = []
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.2))
-    for ax, d, title in ((axes[0], fwd, "forward: reconstruction -> truth"),
-                         (axes[1], bwd, "backward: truth -> reconstruction")):
-        ax.hist(100 * d / L, bins=60, color="#4477aa")
-        ax.axvline(100 * tol / L, color="#cc3311", label="2 % of L")
-        ax.set_xlabel("distance, % of longest axis L")
-        ax.set_ylabel("vertices")
-        ax.set_yscale("log")
-        ax.set_title(title)
-        ax.legend()
-    figs.append(("Error histograms", _png(fig)))
-
-    # Heat maps: reconstruction coloured by its error, truth coloured by distance to the result.
-    fig, axes = plt.subplots(1, 2, figsize=(10, 5))
+    hist = "".join(_histogram_svg(100 * d / L, 100 * tol / L, title) for d, title in (
+        (fwd, "forward: reconstruction -> truth"), (bwd, "backward: truth -> reconstruction")))
     vmax = max(float(np.percentile(fwd, 99)), 1e-12)
-    for ax, verts, faces, d, title in ((axes[0], mesh.vertices, mesh.faces, fwd, "reconstruction, error"),
-                                       (axes[1], truth.vertices, truth.faces, bwd, "ground truth, missed areas")):
-        tri = _front_view(ax, verts, faces, d, vmax)
-        ax.set_title(title)
-    cbar = fig.colorbar(tri, ax=axes, shrink=0.8)
-    cbar.set_label(f"distance ({report.get('units', 'm')}); 2 % of L = {tol:.4g}")
-    figs.append(("Heat maps (front view, camera side)", _png(fig)))
-    return figs
+    maps = "".join(f"<figure style='display:inline-block;margin:0 1em'><img alt='{html.escape(t)}' "
+                   f"src='data:image/png;base64,{_png(front_view(v, f, d, vmax))}'><figcaption>{html.escape(t)}</figcaption></figure>"
+                   for v, f, d, t in ((mesh.vertices, mesh.faces, fwd, "reconstruction, error"),
+                                      (truth.vertices, truth.faces, bwd, "ground truth, missed areas")))
+    legend = (f"<p>Colour: distance, 0 <span style='display:inline-block;width:240px;height:12px;background:"
+              f"linear-gradient(to right,{','.join(_css(c) for c in _colours(np.linspace(0, 1, 9)))})'></span> "
+              f"{vmax:.4g} {html.escape(str(report.get('units', 'm')))} and more (the forward error's 99th percentile); "
+              f"2 % of L = {tol:.4g}</p>")
+    return [("Error histograms", hist), ("Heat maps (front view, camera side)", maps + legend)]
 
 
-MAX_FIGURE_FACES = 100_000  # above this, the figure draws a depth-sorted sample of vertices instead
+def _colours(x: np.ndarray) -> np.ndarray:
+    """RGB in 0..1 of values in 0..1 on the turbo colour map."""
+    from matplotlib import colormaps  # the colour map only (matplotlib.pyplot is not imported)
+    return colormaps["turbo"](np.clip(x, 0.0, 1.0))[..., :3]
 
 
-def _front_view(ax, verts, faces, d, vmax):
-    """Faces drawn back to front as seen from -Y (painter's algorithm), coloured by vertex error;
-    large meshes as a depth-sorted vertex scatter (drawing a million polygons takes seconds)."""
-    from matplotlib.collections import PolyCollection
-    import matplotlib.pyplot as plt
-    if len(faces) > MAX_FIGURE_FACES:
-        rng = np.random.default_rng(0)
-        pick = rng.choice(len(verts), size=min(len(verts), 2 * MAX_FIGURE_FACES), replace=False)
-        pick = pick[np.argsort(-verts[pick, 1])]
-        sc = ax.scatter(verts[pick, 0], verts[pick, 2], c=d[pick], s=0.5, cmap="turbo", vmin=0, vmax=vmax,
-                        linewidths=0, rasterized=True)
-        ax.set_aspect("equal")
-        ax.axis("off")
-        return sc
+def _css(rgb) -> str:
+    return "#" + "".join(f"{int(round(255 * c)):02x}" for c in rgb)
+
+
+def _png(rgb: np.ndarray) -> str:
+    from PIL import Image
+    buf = io.BytesIO()
+    Image.fromarray(rgb).save(buf, format="PNG", optimize=False)
+    return base64.b64encode(buf.getvalue()).decode()
+
+
+def front_view(verts, faces, d, vmax, size: int = 420) -> np.ndarray:
+    """The mesh seen from -Y (the camera side), each pixel coloured by the error of the nearest
+    surface there: uint8 RGB, white background. Points on every face (its vertices, its centre
+    and, for faces wider than a pixel, a barycentric grid) are projected and z-buffered in numpy."""
+    verts, faces, d = np.asarray(verts, float), np.asarray(faces, np.int64), np.asarray(d, float)
+    lo, hi = verts[:, [0, 2]].min(axis=0), verts[:, [0, 2]].max(axis=0)
+    scale = (size - 1) / max(float((hi - lo).max()), 1e-12)
+    w, h = (np.ceil((hi - lo) * scale).astype(int) + 1).tolist()
     tri = verts[faces]
-    order = np.argsort(-tri[:, :, 1].mean(axis=1))  # far (large y) first
-    polys = tri[order][:, :, [0, 2]]
-    vals = d[faces[order]].mean(axis=1)
-    coll = PolyCollection(polys, array=vals, cmap=plt.get_cmap("turbo"), edgecolors="none")
-    coll.set_clim(0, vmax)
-    ax.add_collection(coll)
-    ax.set_xlim(verts[:, 0].min(), verts[:, 0].max())
-    ax.set_ylim(verts[:, 2].min(), verts[:, 2].max())
-    ax.set_aspect("equal")
-    ax.axis("off")
-    return coll
+    edge = np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2).max(axis=1) * scale if len(faces) else np.zeros(0)
+    pts, val = [verts], [d]
+    per_face = np.clip(np.ceil(edge), 1, 160).astype(int)  # samples along an edge: at most a pixel apart
+    for n in np.unique(per_face):  # a barycentric grid of n + 1 samples a side
+        sel = np.flatnonzero(per_face == n)
+        i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1))
+        keep = (i + j) <= n
+        a, b = (i[keep] / n)[:, None], (j[keep] / n)[:, None]
+        bary = np.concatenate([1 - a - b, a, b], axis=1) if n > 1 else np.array([[1 / 3, 1 / 3, 1 / 3]])
+        pts.append((bary[None] @ tri[sel]).reshape(-1, 3))
+        val.append((d[faces[sel]] @ bary.T).ravel())
+    pts, val = np.concatenate(pts), np.concatenate(val)
+    col = np.clip(np.round((pts[:, 0] - lo[0]) * scale).astype(int), 0, w - 1)
+    row = np.clip(np.round((hi[1] - pts[:, 2]) * scale).astype(int), 0, h - 1)
+    pix = row * w + col
+    order = np.lexsort((pts[:, 1], pix))  # per pixel, the nearest (smallest y) first
+    first = order[np.unique(pix[order], return_index=True)[1]]
+    img = np.full((h * w, 3), 255, np.uint8)
+    img[pix[first]] = np.round(255 * _colours(val[first] / vmax)).astype(np.uint8)
+    return img.reshape(h, w, 3)
+
+
+def _histogram_svg(values: np.ndarray, threshold: float, title: str, bins: int = 60) -> str:
+    """A histogram with a logarithmic count axis and the threshold as a red line, as inline SVG."""
+    values = np.asarray(values, float)
+    top = max(float(values.max()) if values.size else 0.0, threshold) * 1.02 or 1.0
+    counts, edges = np.histogram(values, bins=bins, range=(0.0, top))
+    W, H, x0, y0 = 460, 220, 50, 185  # plot area: x0..W-10, 15..y0
+    pw, ph = W - 10 - x0, y0 - 15
+    cmax = max(int(counts.max()) if counts.size else 1, 1)
+    logmax = np.log10(cmax) + 0.2
+    parts = [f"<svg xmlns='http://www.w3.org/2000/svg' width='{W}' height='{H}' style='margin:0 1em' font-size='11'>",
+             f"<text x='{W / 2}' y='11' text-anchor='middle'>{html.escape(title)}</text>"]
+    bw = pw / bins
+    for k, c in enumerate(counts):
+        if c > 0:
+            bh = ph * (np.log10(c) + 0.2) / logmax
+            parts.append(f"<rect x='{x0 + k * bw:.1f}' y='{y0 - bh:.1f}' width='{bw:.1f}' height='{bh:.1f}' fill='#4477aa'/>")
+    tx = x0 + pw * threshold / top
+    parts.append(f"<line x1='{tx:.1f}' y1='15' x2='{tx:.1f}' y2='{y0}' stroke='#cc3311' stroke-width='1.5'/>"
+                 f"<text x='{tx + 3:.1f}' y='26' fill='#cc3311'>2 % of L</text>")
+    parts.append(f"<line x1='{x0}' y1='{y0}' x2='{W - 10}' y2='{y0}' stroke='black'/>"
+                 f"<line x1='{x0}' y1='15' x2='{x0}' y2='{y0}' stroke='black'/>")
+    for e in range(int(np.floor(logmax)) + 1):
+        y = y0 - ph * (e + 0.2) / logmax
+        parts.append(f"<text x='{x0 - 4}' y='{y + 4:.1f}' text-anchor='end'>{10 ** e}</text>")
+    for k in range(5):
+        v = top * k / 4
+        parts.append(f"<text x='{x0 + pw * k / 4:.1f}' y='{y0 + 13}' text-anchor='middle'>{v:.2g}</text>")
+    parts.append(f"<text x='{x0 + pw / 2}' y='{H - 4}' text-anchor='middle'>distance, % of longest axis L "
+                 f"(vertices per bin, log scale)</text></svg>")
+    return "".join(parts)
 
 
 def _table(rows) -> str:
@@ -148,8 +176,8 @@ def render_html(report: dict, figures: list[tuple[str, str]]) -> str:
         parts.append("<table><tr>" + "".join(f"<th>{h}</th>" for h in head) + f"</tr>{body}</table>")
     else:
         parts.append("<p>No ground truth given: accuracy not measured.</p>")
-    for title, png in figures:
-        parts.append(f"<h2>{html.escape(title)}</h2><img alt='{html.escape(title)}' src='data:image/png;base64,{png}'>")
+    for title, fragment in figures:
+        parts.append(f"<h2>{html.escape(title)}</h2>{fragment}")
     lc = report.get("laser_consistency")
     if lc:
         parts.append("<h2>Two-laser consistency</h2>")
@@ -222,7 +250,8 @@ def write_report(report: dict, out_dir, truth: TriMesh | None = None, mesh: TriM
                  pictures: list[tuple[str, Path]] = ()) -> Path:
     """report.html: figures computed here, plus `pictures` (title, PNG file) made elsewhere, such as
     the Blender-rendered heat map."""
-    figures = [(title, base64.b64encode(Path(png).read_bytes()).decode()) for title, png in pictures]
+    figures = [(title, f"<img alt='{html.escape(title)}' src='data:image/png;base64,"
+                       f"{base64.b64encode(Path(png).read_bytes()).decode()}'>") for title, png in pictures]
     if report.get("accuracy") and truth is not None:
         figures += _figures(report, truth, mesh)
     path = Path(out_dir) / "report.html"

@@ -289,3 +289,12 @@ def test_reconstruct_with_report2020_registration_records_the_method(two_pose_sc
     assert p1["method"] == "report2020: fpfh-ransac+icp (open3d)" and p1["status"] == "ok"
     assert 0.0 < p1["fitness"] <= 1.0 and "rotation_error_deg" in p1
     assert r["points"]["merged"] == sum(c["after_cluster_filter"] for c in r["points"]["per_pose"])
+
+
+def test_alternate_stripes_split_every_other_frame_used_also_with_image_skip():
+    from turntable_scanner.core.registration import alternate_stripes
+    frames = np.repeat(np.arange(10), 3)
+    assert np.array_equal(alternate_stripes(frames), frames % 2 == 0)
+    skipped = np.repeat(np.arange(0, 40, 4), 3)  # every 4th frame used (image_skip 4)
+    half = alternate_stripes(skipped)
+    assert half.sum() == len(skipped) / 2 and np.array_equal(half, (skipped // 4) % 2 == 0)
