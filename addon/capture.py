@@ -395,17 +395,21 @@ def _raycast_scan(mesh, name, out_dir, preset, resume, progress_stream, reconstr
     """The analytic renderer (core.simulate) instead of Blender's: same scan contract, no GPU path.
     `chunk` ({"pose", "steps"}): only those frames (simulate_poses, simulate_scan)."""
     from ..core.poses import check_pose_index
+    from ..core.raycast_render import RaycastSettings
     from ..core.simulate import simulate_poses, simulate_scan
     chunk = chunk or {}
     timer = StageTimer()
+    # the preset's ambient light (as Eevee's world colour); the renderer's own default otherwise
+    settings = RaycastSettings(ambient=float(preset["rig"].get("ambient", RaycastSettings.ambient)))
     with timer.stage("render"):
         if str(poses).strip() == "1":
             check_pose_index(chunk.get("pose"), 1)
-            scans = [simulate_scan(mesh, out_dir, preset, progress_stream=progress_stream, object_name=name,
+            scans = [simulate_scan(mesh, out_dir, preset, settings, progress_stream=progress_stream, object_name=name,
                                    resume=resume, units=units, steps=chunk.get("steps"))]
         else:
-            scans = simulate_poses(mesh, out_dir, preset, poses, pose_seed, progress_stream=progress_stream,
-                                   object_name=name, resume=resume, units=units, **chunk)
+            scans = simulate_poses(mesh, out_dir, preset, poses, pose_seed, settings=settings,
+                                   progress_stream=progress_stream, object_name=name, resume=resume, units=units,
+                                   **chunk)
     if not reconstruct:
         return {"scan_dir": str(scans[0].root)}
     source = scans[0].root if len(scans) == 1 else out_dir

@@ -26,6 +26,28 @@ SCHEMA = {
         "laser_off": (bool,),
         "frame_compression": (str, ("deflate", "none")),
         "poses": (int, 1, 3, ("auto",)),  # scan in 1-3 poses, or "auto" (multi-pose capture: issue 4)
+        # a realistic camera (core.sensor_effects; every one off by default): README "Realistic capture"
+        "frame_format": (str, ("tiff16", "png8", "jpeg")),  # 16-bit linear TIFF, 8-bit sRGB PNG or JPEG
+        "jpeg_quality": (int, 1, 100),
+        "jpeg_subsampling": (str, ("4:4:4", "4:2:2", "4:2:0")),
+        "blur_px": (float, 0.0, 20.0),  # defocus: Gaussian sigma, px
+        "sensor_full_well_e": (float, 0.0, 1e7),  # electrons at full scale (shot noise); 0: none
+        "sensor_read_noise_e": (float, 0.0, 1e5),  # read noise std, electrons
+        "sensor_gain": (float, 0.1, 64.0),  # analogue gain
+        "speckle_contrast": (float, 0.0, 1.0),  # std / mean of the laser's speckle
+        "speckle_grain_px": (float, 0.3, 20.0),  # speckle grain size (sigma), px
+        "line_width_jitter_px": (float, 0.0, 20.0),  # extra sigma across the stripe, varying along it, px
+        "effects_seed": (int, 0, 2 ** 31 - 1),
+        "texture": (str, ("none", "checker")),  # the object's albedo: grey (or its own materials), a coloured 3-D checker
+        "texture_period_pct": (float, 0.5, 100.0),  # checker squares, % of the object's longest axis
+        "texture_contrast": (float, 0.0, 1.0),  # checker: dark squares' albedo is (1 - this) of the light ones'
+        # calibration error: frames rendered with the true rig, scan.json given a wrong one
+        "calib_focal_pct": (float, -20.0, 20.0),
+        "calib_cx_px": (float, -500.0, 500.0),
+        "calib_cy_px": (float, -500.0, 500.0),
+        "calib_laser_tilt_deg": (float, -10.0, 10.0),
+        "calib_laser_shift_mm": (float, -100.0, 100.0),
+        "calib_axis_tilt_deg": (float, -10.0, 10.0),
     },
     "rig": {
         "focal_mm": (float, 1.0, 1000.0),

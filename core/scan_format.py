@@ -38,9 +38,10 @@ ORIENT_OPS = ("transpose", "hflip", "vflip")
 FRAME_DIR = "frames"
 
 
-def frame_name(i: int, laser_on: bool = True) -> str:
-    """File name of frame i (laser on, or the laser-off frame of the same step) in a scan directory."""
-    return f"{FRAME_DIR}/{'laser' if laser_on else 'off'}_{i:04d}.tif"
+def frame_name(i: int, laser_on: bool = True, suffix: str = ".tif") -> str:
+    """File name of frame i (laser on, or the laser-off frame of the same step) in a scan directory
+    (`suffix`: .tif for 16-bit linear frames, .png or .jpg for 8-bit sRGB ones)."""
+    return f"{FRAME_DIR}/{'laser' if laser_on else 'off'}_{i:04d}{suffix}"
 
 
 @dataclass(frozen=True)
@@ -113,12 +114,12 @@ class Scan:
         raise KeyError(laser_id)
 
 
-def turntable_frames(n: int, laser_off: bool = False, lasers=(0,)) -> tuple[list, list]:
+def turntable_frames(n: int, laser_off: bool = False, lasers=(0,), suffix: str = ".tif") -> tuple[list, list]:
     """Frames of one even turn in n steps, laser by laser (laser k's frame of step i has index
     k * n + i, one laser on at a time), and one laser-off partner per step if asked."""
-    frames = [Frame(k * n + i, frame_name(k * n + i), 360.0 * i / n, lid)
+    frames = [Frame(k * n + i, frame_name(k * n + i, True, suffix), 360.0 * i / n, lid)
               for k, lid in enumerate(lasers) for i in range(n)]
-    off = [Frame(i, frame_name(i, False), 360.0 * i / n, None) for i in range(n)] if laser_off else []
+    off = [Frame(i, frame_name(i, False, suffix), 360.0 * i / n, None) for i in range(n)] if laser_off else []
     return frames, off
 
 

@@ -17,6 +17,8 @@ from .progress import Progress
 from .raycast_render import RaycastRenderer, RaycastSettings
 from .rig_geometry import build_rig
 from .scan_format import FRAME_DIR, SCAN_JSON, Scan, check_output, chunk_steps, save_scan, turntable_frames
+from .sensor_effects import (apply_effects, calibration_error, calibration_record, effects_from_preset,
+                             perturb_calibration, write_encoded_frame)
 from .validate import frame_ok, remove_stale_temporaries
 
 
@@ -56,6 +58,9 @@ def simulate_poses(mesh: TriMesh, out_dir, preset: dict, spec="1", seed: int = 0
     check_pose_dirs(out_dir, len(plan))
     check_pose_index(pose, len(plan))
     scans = []
+    if preset["capture"].get("texture", "none") == "checker" and settings.face_colors is None:
+        from dataclasses import replace  # the texture on the object as it is, carried into every pose
+        settings = replace(settings, face_colors=checker_face_colors(mesh, preset, settings.albedo))
     for p in plan if pose is None else plan[pose:pose + 1]:
         m = p.placement
         scans.append(simulate_scan(TriMesh(mesh.vertices @ m[:3, :3].T + m[:3, 3], mesh.faces), out_dir, preset,
@@ -90,13 +95,24 @@ def simulate_scan(mesh: TriMesh, out_dir, preset: dict, settings: RaycastSetting
     scan_dir = out_dir / f"scan_{pose_index:02d}"
     (scan_dir / FRAME_DIR).mkdir(parents=True, exist_ok=True)
     lasers = list(geo.lasers or (geo.laser,))
-    frames, off = turntable_frames(n, bool(preset["capture"].get("laser_off")), [la.id for la in lasers])
-    scan = Scan(camera=geo.camera, lasers=lasers, turntable=geo.turntable, frames=frames, laser_off=off,
-                encoding="linear", units=units,
+    fx = effects_from_preset(preset)
+    frames, off = turntable_frames(n, bool(preset["capture"].get("laser_off")), [la.id for la in lasers], fx.suffix)
+    error = calibration_error(preset)
+    camera, written_lasers, turntable = perturb_calibration(geo.camera, lasers, geo.turntable, error, units)
+    if preset["capture"].get("texture", "none") == "checker" and settings.face_colors is None:
+        from dataclasses import replace
+        settings = replace(settings, face_colors=checker_face_colors(mesh, preset, settings.albedo))
+    scan = Scan(camera=camera, lasers=written_lasers, turntable=turntable, frames=frames, laser_off=off,
+                encoding=fx.encoding, units=units,
                 render={"engine": "raycast", "stripe_sigma_px": settings.stripe_sigma_px, "peak": settings.peak,
                         "noise": settings.noise, "seed": settings.seed, "preset": preset.get("name"),
-                        **({"supersample": settings.supersample} if settings.supersample > 1 else {})},
-                truth={"mesh": "../truth.ply", "pose": (np.eye(4) if truth_pose is None else truth_pose).tolist()},
+                        **({"supersample": settings.supersample} if settings.supersample > 1 else {}),
+                        **({"ambient": settings.ambient} if settings.ambient != RaycastSettings.ambient else {}),
+                        **({"texture": "checker"} if preset["capture"].get("texture") == "checker" else {}),
+                        **({"effects": fx.record()} if fx.active else {})},
+                truth={"mesh": "../truth.ply", "pose": (np.eye(4) if truth_pose is None else truth_pose).tolist(),
+                       **({"calibration": calibration_record(geo.camera, lasers, geo.turntable, error)}
+                          if error else {})},
                 source={"object": object_name, **({"pose": pose_info} if pose_info else {})}, root=scan_dir)
     check_output(scan, resume)
     if not chunk:  # a chunk leaves other processes' temporaries alone
@@ -105,14 +121,49 @@ def simulate_scan(mesh: TriMesh, out_dir, preset: dict, settings: RaycastSetting
         write_mesh(placed, out_dir / "truth.ply")
     if not (chunk and (scan_dir / SCAN_JSON).exists()):
         save_scan(scan, scan_dir)
-    renderer = RaycastRenderer(placed, scan, settings)
+    # the renderer sees the true rig; scan.json (scan) the calibrated one
+    true_scan = replace_geometry(scan, geo.camera, lasers, geo.turntable) if error else scan
+    renderer = RaycastRenderer(placed, true_scan, settings)
     prog = Progress(len(todo), "frame", progress_stream, every=max(1, len(todo) // 10))
     for i in todo:
         for fr in [f for f in frames if f.index % n == i] + (off[i:i + 1] if off else []):
             path = scan.frame_path(fr)
             if not (resume and frame_ok(path, w, h)):
                 on = fr.laser_id is not None
-                img, _ = renderer.render(fr.angle_deg, fr.laser_id if on else 0, laser_on=on, frame_index=fr.index)
-                write_frame(path, img, preset["capture"].get("frame_compression", "deflate"))
+                lid = fr.laser_id if on else lasers[0].id
+                img, _ = renderer.render(fr.angle_deg, lid, laser_on=on, frame_index=fr.index)
+                if fx.image_effects:
+                    img = apply_effects(img, fx, fr.index, on, RAYCAST_LASER_COLOR, lid)
+                write_encoded_frame(path, img, fx, preset["capture"].get("frame_compression", "deflate"))
         prog.step()
     return scan
+
+
+RAYCAST_LASER_COLOR = (1.0, 0.0, 0.0)  # the analytic renderer paints the laser into the red channel
+
+
+def replace_geometry(scan: Scan, camera, lasers, turntable) -> Scan:
+    """A copy of scan with another rig (the true one, for rendering a wrongly calibrated scan)."""
+    from dataclasses import replace
+    return replace(scan, camera=camera, lasers=list(lasers), turntable=turntable)
+
+
+def checker_face_colors(mesh: TriMesh, preset: dict, albedo: float = 0.8) -> np.ndarray:
+    """Per-face albedo of capture.texture 'checker', from the face centres in the mesh's own
+    coordinates (so it stays on the object in every pose; the Blender rig paints the same)."""
+    cap = preset["capture"]
+    centres = mesh.vertices[mesh.faces].mean(axis=1)
+    return checker_albedo(centres, mesh.longest_axis * cap.get("texture_period_pct", 10.0) / 100.0,
+                          cap.get("texture_contrast", 0.5), albedo)
+
+
+CHECKER_DARK_TINT = np.array([1.0, 0.55, 0.25])  # the dark squares are brown: a coloured object, not only grey
+
+
+def checker_albedo(points: np.ndarray, period: float, contrast: float, albedo: float = 0.8) -> np.ndarray:
+    """RGB albedo (n, 3) of a 3-D checker of squares `period` wide at these points: light squares
+    grey `albedo`, dark ones brown, (1 - contrast) as bright in red (the laser's channel)."""
+    cell = np.floor(np.asarray(points, float) / float(period)).astype(np.int64).sum(axis=1) % 2
+    light = np.full(3, albedo)
+    dark = albedo * (1.0 - contrast) * CHECKER_DARK_TINT
+    return np.where(cell[:, None] == 1, light, dark).astype(np.float32)
