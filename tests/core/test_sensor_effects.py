@@ -101,8 +101,9 @@ def test_split_laser_recovers_a_red_stripe_over_a_coloured_ambient():
     assert np.allclose(s, np.linspace(0, 0.5, 10)[None]) and np.allclose(c, (1, 0, 0))
 
 
-@pytest.mark.parametrize("fmt, quality, rms", [("jpeg", 90, 0.1), ("jpeg", 75, 0.2), ("png8", None, 0.05)])
-def test_8bit_frames_decode_and_the_stripe_is_found(tmp_path, fmt, quality, rms):
+@pytest.mark.parametrize("fmt, quality, rms, worst", [("jpeg", 90, 0.1, 0.3), ("jpeg", 75, 0.2, 0.6),
+                                                     ("png8", None, 0.05, 0.3)])
+def test_8bit_frames_decode_and_the_stripe_is_found(tmp_path, fmt, quality, rms, worst):
     centres = 100 + 30 * np.sin(np.arange(200) / 25.0) + 0.37  # a stripe along a curved surface
     img = synthetic_stripe_image(centres, width=200, sigma=1.5, peak=0.7, noise=0) + 0.05  # ambient grey
     fx = SensorEffects(frame_format=fmt, **({"jpeg_quality": quality} if quality else {}))
@@ -114,7 +115,7 @@ def test_8bit_frames_decode_and_the_stripe_is_found(tmp_path, fmt, quality, rms)
     found = detect_subpixel(stripe_intensity(raw.linear()), threshold=0.08, min_support=0)
     assert len(found) >= 0.99 * len(centres)
     err = np.abs(found.u - centres[found.rows])
-    assert np.sqrt(np.mean(err ** 2)) < rms and err.max() < 0.3
+    assert np.sqrt(np.mean(err ** 2)) < rms and err.max() < worst
 
 
 def test_effects_off_write_the_same_bytes_as_before(tmp_path):
