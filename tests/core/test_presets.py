@@ -7,7 +7,7 @@ from turntable_scanner.core.presets import available, load_preset, with_override
 
 
 def test_shipped_presets_are_valid():
-    assert {"default", "demo", "quick", "report-2020"} <= set(available())
+    assert {"default", "demo", "quick", "report-2020", "realistic"} <= set(available())
     for name in available():
         p = load_preset(name)
         assert p["capture"]["frames"] > 0 and p["reconstruct"]["detector"]
@@ -29,6 +29,11 @@ def test_report2020_preset_has_the_reports_defaults():
     ({"reconstruct": {"mesherr": "poisson"}}, "mesherr"),
     ({"rig": {"laser_angle_deg": "30"}}, "rig.laser_angle_deg"),
     ({"extra": {}}, "extra"),
+    ({"capture": {"jpeg_quality": 0}}, "capture.jpeg_quality"),
+    ({"capture": {"frame_format": "gif"}}, "capture.frame_format"),
+    ({"capture": {"speckle_contrast": 1.5}}, "capture.speckle_contrast"),
+    ({"capture": {"calib_laser_tilt_deg": "0.3"}}, "capture.calib_laser_tilt_deg"),
+    ({"capture": {"blurpx": 1.0}}, "blurpx"),
 ])
 def test_bad_presets_name_the_field(tmp_path, bad, field):
     path = tmp_path / "mine.json"
@@ -59,3 +64,26 @@ def test_poses_and_laser_colour_are_validated():
                         ("rig.laser_color", [2, 0, 0])):
         with pytest.raises(InputError, match=dotted):
             with_overrides(p, **{dotted: bad})
+
+
+@pytest.mark.parametrize("dotted, bad, expected", [
+    ("capture.jpeg_quality", 101, "1 to 100"),
+    ("capture.blur_px", -1.0, "0.0 to 20.0"),
+    ("capture.sensor_full_well_e", -5, "0.0 to 10000000.0"),
+    ("capture.calib_laser_tilt_deg", 12.0, "-10.0 to 10.0"),
+    ("capture.frame_format", "bmp", "['tiff16', 'png8', 'jpeg']"),
+    ("capture.texture", "marble", "['none', 'checker']"),
+    ("capture.jpeg_subsampling", "4:1:1", "4:2:0"),
+])
+def test_realistic_capture_keys_name_the_field_and_the_range(dotted, bad, expected):
+    with pytest.raises(InputError) as exc:
+        with_overrides(load_preset("realistic"), **{dotted: bad})
+    assert dotted in str(exc.value) and expected in str(exc.value)
+
+
+def test_existing_presets_leave_every_realistic_condition_off():
+    from turntable_scanner.core.sensor_effects import calibration_error, effects_from_preset
+    for name in ("default", "demo", "quick", "report-2020"):
+        p = load_preset(name)
+        assert not effects_from_preset(p).active and not calibration_error(p)
+        assert p["capture"].get("texture", "none") == "none"
