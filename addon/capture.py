@@ -29,6 +29,8 @@ from ..core.images import read_frame
 from ..core.mesh_io import TriMesh, write_mesh
 from ..core.progress import Progress
 from ..core.scan_format import FRAME_DIR, SCAN_JSON, Scan, check_output, chunk_steps, save_scan, turntable_frames
+from ..core.sensor_effects import (apply_effects, calibration_error, calibration_record, effects_from_preset,
+                                   perturb_calibration, write_encoded_frame)
 from ..core.timing import StageTimer
 from ..core.validate import MAX_FACES, check_mesh_file, inspect_mesh, remove_stale_temporaries
 from . import rig as rigmod
@@ -51,15 +53,28 @@ class ScanJob:
         cap = preset["capture"]
         n = int(cap.get("frames", 400))
         self.geo = rigmod.create_rig(scene, ob, preset)
-        frames, off = turntable_frames(n, bool(cap.get("laser_off")))
+        self.n = n
+        # the realistic camera (core.sensor_effects): applied to each rendered frame before it is written
+        self.effects = effects_from_preset(preset)
+        lasers = list(self.geo.lasers or (self.geo.laser,))
+        frames, off = turntable_frames(n, bool(cap.get("laser_off")), [la.id for la in lasers], self.effects.suffix)
         render = {"engine": scene.render.engine, "samples": int(cap.get("samples", 4)),
                   "resolution_percent": int(cap.get("resolution_percent", 100)),
-                  "view_transform": scene.view_settings.view_transform, "file_format": "TIFF 16-bit linear",
-                  "blender": bpy.app.version_string, "preset": preset.get("name")}
-        self.scan = Scan(camera=self.geo.camera, lasers=[self.geo.laser], turntable=self.geo.turntable,
-                         frames=frames, laser_off=off, encoding="linear", units=units, render=render,
-                         truth={"mesh": "../truth.ply",
-                                "pose": (np.eye(4) if truth_pose is None else np.asarray(truth_pose)).tolist()},
+                  "view_transform": scene.view_settings.view_transform,
+                  "file_format": {"tiff16": "TIFF 16-bit linear", "png8": "PNG 8-bit sRGB",
+                                  "jpeg": "JPEG 8-bit sRGB"}[self.effects.frame_format],
+                  "blender": bpy.app.version_string, "preset": preset.get("name"),
+                  **({"texture": "checker"} if cap.get("texture") == "checker" else {}),
+                  **({"effects": self.effects.record()} if self.effects.active else {})}
+        # a calibration error: the rig renders the true geometry, scan.json records a wrong one
+        error = calibration_error(preset)
+        camera, written, turntable = perturb_calibration(self.geo.camera, lasers, self.geo.turntable, error, units)
+        truth = {"mesh": "../truth.ply", "pose": (np.eye(4) if truth_pose is None else np.asarray(truth_pose)).tolist()}
+        if error:
+            truth["calibration"] = calibration_record(self.geo.camera, lasers, self.geo.turntable, error)
+        self.scan = Scan(camera=camera, lasers=written, turntable=turntable,
+                         frames=frames, laser_off=off, encoding=self.effects.encoding, units=units, render=render,
+                         truth=truth,
                          source={"object": object_name or ob.name, **({"pose": pose_info} if pose_info else {})},
                          root=self.scan_dir)
         check_output(self.scan, resume)
@@ -75,6 +90,7 @@ class ScanJob:
             save_scan(self.scan, self.scan_dir)
         self.builder = pipeline.CloudBuilder(self.scan, preset["reconstruct"], self.timer)
         self.index = 0
+        self._deferred = []  # frames of the second laser, added to the cloud after the turn
         self.rendered = 0
         self.reused = 0
         self.render_seconds = []
@@ -111,18 +127,32 @@ class ScanJob:
         t0 = time.perf_counter()
         with self.timer.stage("render"):
             rigmod.set_turntable_angle(frame.angle_deg)
-            rigmod.set_laser(laser_on)
+            rigmod.set_laser(laser_on, frame.laser_id)
             tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}.tif")
             self.scene.render.filepath = str(tmp)
             with _quiet_stdout():
                 bpy.ops.render.render(write_still=True, scene=self.scene.name)
-            rigmod.set_laser(True)
+            rigmod.set_laser(True, self.scan.lasers[0].id)
             if not tmp.exists():
                 raise RuntimeError(f"Blender rendered frame {frame.index} but wrote no file {tmp}")
-            _fixed_timestamp(tmp)
-            os.replace(tmp, path)
+            if self.effects.active:
+                self._write_with_effects(tmp, path, frame, laser_on)
+            else:
+                _fixed_timestamp(tmp)
+                os.replace(tmp, path)
         self.render_seconds.append(time.perf_counter() - t0)
         return True
+
+    def _write_with_effects(self, tmp: Path, path: Path, frame, laser_on: bool) -> None:
+        """The rendered linear frame through the realistic camera (core.sensor_effects, as the
+        analytic renderer's frames), written in the preset's frame format."""
+        import tifffile
+        img = tifffile.imread(tmp).astype(np.float32)[..., :3] / 65535.0
+        tmp.unlink()
+        lid = frame.laser_id if laser_on else self.scan.lasers[0].id
+        colour = next((la.color for la in (self.geo.lasers or (self.geo.laser,)) if la.id == lid), self.geo.laser.color)
+        img = apply_effects(img, self.effects, frame.index, laser_on, colour, lid)
+        write_encoded_frame(path, img, self.effects, self.preset["capture"].get("frame_compression", "deflate"))
 
     def step(self) -> bool:
         """Render (or reuse) the next frame (and its laser-off partner) and feed it to the
@@ -130,12 +160,17 @@ class ScanJob:
         if self.done:
             return False
         step = self.steps[self.index]
-        frame = self.scan.frames[step]
-        rendered = self._render_to(frame, True)
+        frames = [f for f in self.scan.frames if f.index % self.n == step]  # one per laser
+        rendered = False
+        for frame in frames:
+            rendered |= self._render_to(frame, True)
         if step < len(self.scan.laser_off):
             rendered |= self._render_to(self.scan.laser_off[step], False)
         if not self.chunk:
-            self.builder.read_and_add(frame)
+            # laser 0's frame now (the live preview); the other lasers' after the turn, so the cloud
+            # is built in scan.json's order (laser by laser), as from the frames on disk
+            self.builder.read_and_add(frames[0])
+            self._deferred.extend(frames[1:])
         if rendered:
             self.rendered += 1
             note = f"{self.render_seconds[-1]:.1f} s"
@@ -152,6 +187,9 @@ class ScanJob:
 
     def reconstruct(self, progress_stream=None, extra: dict | None = None) -> dict:
         rigmod.set_turntable_angle(0.0)
+        if self._deferred:
+            self.builder.read_and_add_all(sorted(self._deferred, key=lambda f: f.index))
+            self._deferred = []
         secs = self.render_seconds[1:] or self.render_seconds  # first frame includes shader compilation
         capture = {"frames_rendered": self.rendered, "frames_reused": self.reused,
                    "first_frame_s": round(self.render_seconds[0], 3) if self.render_seconds else None,
@@ -352,10 +390,6 @@ def scan_file(mesh_spec: str, out_dir, preset: dict, resume: bool = False, progr
     if preset["capture"].get("engine") == "raycast":
         return _raycast_scan(mesh, name, out_dir, preset, resume, progress_stream, reconstruct, check["units"], extra,
                              poses, pose_seed, registration, chunk)
-    if int(preset["rig"].get("lasers", 1)) > 1:
-        from ..core.errors import InputError
-        raise InputError("two lasers are simulated by the raycast engine only (--engine raycast); the "
-                         "Blender rig has one laser", preset.get("name"), "rig.lasers")
     scene = reset_scene()
     ob = (rigmod.mesh_object_from_file("suzanne", up=up) if mesh_spec.lower() == "suzanne"
           else rigmod.object_from_trimesh(mesh, name))

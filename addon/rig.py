@@ -22,6 +22,7 @@ TURNTABLE = "Scanner Turntable"
 CAMERA = "Scanner Camera"
 LASER = "Scanner Laser"
 LASER_SHEET = "Scanner Laser Sheet"
+MAX_LASERS = 2
 
 
 def mesh_from_trimesh(tri, name: str) -> bpy.types.Mesh:
@@ -196,8 +197,7 @@ def apply_rig(scene, ob: bpy.types.Object, preset: dict) -> RigGeometry:
         ob.parent = tt
         ob.matrix_parent_inverse = Matrix.Identity(4)
     tt["scan_target"] = ob.name
-    if not ob.data.materials:
-        ob.data.materials.append(_matte("Scanner Object", float(rig.get("albedo", 0.8))))
+    _object_material(ob, preset, float(rig.get("albedo", 0.8)))
 
     cam_data = bpy.data.cameras.get(CAMERA) or bpy.data.cameras.new(CAMERA)
     cam_data.lens = geo.focal_mm
@@ -215,18 +215,28 @@ def apply_rig(scene, ob: bpy.types.Object, preset: dict) -> RigGeometry:
     cam_data.show_limits = False
     cam_data.passepartout_alpha = 0.8
 
-    light = bpy.data.lights.get(LASER) or bpy.data.lights.new(LASER, "SPOT")
-    light.color = geo.laser.color
-    light.energy = geo.laser_power_w
-    light.spot_size = geo.spot_size_rad
-    light.spot_blend = 0.0
-    light.shadow_soft_size = 0.0
-    light.use_shadow = True
-    laser = bpy.data.objects.get(LASER) or bpy.data.objects.new(LASER, light)
-    _link(coll, laser)
-    laser.matrix_world = Matrix(geo.laser_matrix.tolist())
-    laser.scale = (geo.laser_scale_x, 1.0, 1.0)
-    _laser_sheet(coll, laser, geo, float(np.linalg.norm(geo.laser.point - np.array([0.0, 0.0, height / 2]))))
+    lasers = geo.lasers or (geo.laser,)
+    matrices = geo.laser_matrices or (geo.laser_matrix,)
+    for k, (la, lm) in enumerate(zip(lasers, matrices)):
+        name = laser_name(k)
+        light = bpy.data.lights.get(name) or bpy.data.lights.new(name, "SPOT")
+        light.color = la.color
+        light.energy = geo.laser_power_w
+        light.spot_size = geo.spot_size_rad
+        light.spot_blend = 0.0
+        light.shadow_soft_size = 0.0
+        light.use_shadow = True
+        laser = bpy.data.objects.get(name) or bpy.data.objects.new(name, light)
+        _link(coll, laser)
+        laser.matrix_world = Matrix(lm.tolist())
+        laser.scale = (geo.laser_scale_x, 1.0, 1.0)
+        laser["laser_id"] = int(la.id)
+        _laser_sheet(coll, laser, geo, float(np.linalg.norm(la.point - np.array([0.0, 0.0, height / 2]))),
+                     LASER_SHEET if k == 0 else f"{LASER_SHEET} {k + 1}")
+    for k in range(len(lasers), MAX_LASERS):  # a laser the settings no longer have
+        for name in (laser_name(k), f"{LASER_SHEET} {k + 1}"):
+            if name in bpy.data.objects:
+                bpy.data.objects.remove(bpy.data.objects[name])
 
     world = scene.world or bpy.data.worlds.new("Scanner World")
     scene.world = world
@@ -244,10 +254,71 @@ def apply_rig(scene, ob: bpy.types.Object, preset: dict) -> RigGeometry:
     return geo
 
 
-def _laser_sheet(coll, laser, geo: RigGeometry, reach: float) -> bpy.types.Object:
+def laser_name(k: int) -> str:
+    """The light object of the rig's k-th laser ("Scanner Laser", "Scanner Laser 2")."""
+    return LASER if k == 0 else f"{LASER} {k + 1}"
+
+
+def laser_objects() -> list:
+    """The rig's laser lights, laser 0 first."""
+    return [bpy.data.objects[laser_name(k)] for k in range(MAX_LASERS) if laser_name(k) in bpy.data.objects]
+
+
+CHECKER_ATTRIBUTE = "scanner_albedo"
+CHECKER_MATERIAL = "Scanner Checker"
+
+
+def _own_materials(ob) -> bool:
+    """Whether the object has materials of its own (not the rig's matte or checker)."""
+    names = {m.name for m in ob.data.materials if m is not None}
+    return bool(names - {"Scanner Object", CHECKER_MATERIAL})
+
+
+def _object_material(ob, preset: dict, albedo: float) -> None:
+    """An object without materials of its own gets the rig's: capture.texture 'checker' (the
+    analytic renderer's per-face checker) or a grey matte of `albedo`. Its own materials are kept
+    (its own colours are its texture)."""
+    me = ob.data
+    if _own_materials(ob):
+        return
+    if preset["capture"].get("texture", "none") == "checker":
+        _checker_texture(me, preset, albedo)
+    elif not me.materials or me.materials[0].name == CHECKER_MATERIAL:
+        me.materials.clear()
+        me.materials.append(_matte("Scanner Object", albedo))
+
+
+def _checker_texture(me, preset: dict, albedo: float) -> None:
+    """core.simulate.checker_colors at the polygon centres, in the object's own coordinates, as a
+    face colour attribute, shown by a matte material that reads it."""
+    from ..core.simulate import checker_colors
+    co = np.empty(len(me.vertices) * 3)
+    me.vertices.foreach_get("co", co)
+    co = co.reshape(-1, 3)
+    n = len(me.polygons)
+    centres = np.empty(n * 3)
+    me.polygons.foreach_get("center", centres)
+    longest = float((co.max(axis=0) - co.min(axis=0)).max()) if len(co) else 1.0
+    colors = checker_colors(centres.reshape(-1, 3), longest, preset, albedo)
+    attr = me.attributes.get(CHECKER_ATTRIBUTE) or me.attributes.new(CHECKER_ATTRIBUTE, "FLOAT_COLOR", "FACE")
+    rgba = np.concatenate([colors, np.ones((n, 1), np.float32)], axis=1)
+    attr.data.foreach_set("color", rgba.astype(np.float32).ravel())
+    mat = bpy.data.materials.get(CHECKER_MATERIAL) or _matte(CHECKER_MATERIAL, 1.0)
+    nt = node_tree(mat)
+    bsdf = next((nd for nd in nt.nodes if nd.type == "BSDF_PRINCIPLED"), None)
+    if bsdf is not None and not bsdf.inputs["Base Color"].is_linked:
+        node = nt.nodes.new("ShaderNodeAttribute")
+        node.attribute_type = "GEOMETRY"
+        node.attribute_name = CHECKER_ATTRIBUTE
+        nt.links.new(node.outputs["Color"], bsdf.inputs["Base Color"])
+    me.materials.clear()
+    me.materials.append(mat)
+
+
+def _laser_sheet(coll, laser, geo: RigGeometry, reach: float, name: str = LASER_SHEET) -> bpy.types.Object:
     """A translucent fan in the laser's plane, for the viewport only (never rendered): the sheet of
     light the spot makes (its local YZ plane, shining along -Z, opening spot_size)."""
-    me = bpy.data.meshes.get(LASER_SHEET) or bpy.data.meshes.new(LASER_SHEET)
+    me = bpy.data.meshes.get(name) or bpy.data.meshes.new(name)
     n = 24
     a = np.linspace(-geo.spot_size_rad / 2, geo.spot_size_rad / 2, n + 1)
     r = 1.25 * reach
@@ -256,11 +327,11 @@ def _laser_sheet(coll, laser, geo: RigGeometry, reach: float) -> bpy.types.Objec
     me.clear_geometry()
     me.from_pydata(verts.tolist(), [], faces)
     me.update()
-    mat = bpy.data.materials.get(LASER_SHEET) or bpy.data.materials.new(LASER_SHEET)
+    mat = bpy.data.materials.get(name) or bpy.data.materials.new(name)
     mat.diffuse_color = (*geo.laser.color, 0.25)  # solid-mode viewport colour, translucent
     if not me.materials:
         me.materials.append(mat)
-    sheet = bpy.data.objects.get(LASER_SHEET) or bpy.data.objects.new(LASER_SHEET, me)
+    sheet = bpy.data.objects.get(name) or bpy.data.objects.new(name, me)
     _link(coll, sheet)
     sheet.parent = laser  # the sheet lies in the light's YZ plane: the light's thin X scale leaves it be
     sheet.matrix_parent_inverse = Matrix.Identity(4)
@@ -321,6 +392,8 @@ def set_turntable_angle(angle_deg: float) -> None:
     tt.rotation_euler = (0.0, 0.0, math.radians(angle_deg))
 
 
-def set_laser(on: bool) -> None:
-    """Switch the laser on or off for the next render (laser-off frames see only ambient light)."""
-    bpy.data.objects[LASER].hide_render = not on
+def set_laser(on: bool, laser_id: int | None = 0) -> None:
+    """Switch laser `laser_id` on (every other laser off) or every laser off, for the next render
+    (laser-off frames see only ambient light)."""
+    for ob in laser_objects():
+        ob.hide_render = not (on and int(ob.get("laser_id", 0)) == laser_id)

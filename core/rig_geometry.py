@@ -36,7 +36,8 @@ class RigGeometry:
     focal_mm: float
     sensor_mm: float
     turntable_disc_radius: float
-    lasers: tuple = ()  # every laser of the rig (laser 0 first); the Blender rig places `laser` only
+    lasers: tuple = ()  # every laser of the rig (laser 0 first)
+    laser_matrices: tuple = ()  # the 4x4 light matrix of each laser in `lasers` (laser_matrix first)
 
 
 def look_at_cv(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
@@ -76,10 +77,7 @@ def build_rig(radius: float, height: float, image_w: int, image_h: int, rig: dic
 
     a = math.radians(float(rig.get("laser_angle_deg", 30.0)))
     lpos, lx, shine = _laser_at(eye, centre, a)
-    lz = -shine
-    ly = np.cross(lz, lx)
-    lm = np.eye(4)
-    lm[:3, 0], lm[:3, 1], lm[:3, 2], lm[:3, 3] = lx, ly, lz, lpos
+    lm = _light_matrix(lpos, lx, shine)
 
     # The fan must reach the corners of the object's slice through the sheet plane.
     horiz = np.cross(UP, lx)
@@ -93,13 +91,25 @@ def build_rig(radius: float, height: float, image_w: int, image_h: int, rig: dic
     power = 4.0 * math.pi * dist ** 2 * float(rig.get("laser_irradiance", 6.0))
     color = tuple(float(c) for c in rig.get("laser_color", (1.0, 0.0, 0.0)))
     laser = Laser(0, lpos, lx, color, 650.0)
-    lasers = (laser,)
+    lasers, matrices = (laser,), (lm,)
     if int(rig.get("lasers", 1)) == 2:
-        lpos1, lx1, _ = _laser_at(eye, centre, -a)
+        lpos1, lx1, shine1 = _laser_at(eye, centre, -a)
         lasers = (laser, Laser(1, lpos1, lx1, color, 650.0))
+        matrices = (lm, _light_matrix(lpos1, lx1, shine1))
     tmargin = float(rig.get("turntable_margin", 1.3))
     turntable = Turntable(radius=radius * tmargin, height=height * tmargin)
-    return RigGeometry(camera, laser, turntable, lm, spot, scale_x, power, focal, sensor, radius * tmargin, lasers)
+    return RigGeometry(camera, laser, turntable, lm, spot, scale_x, power, focal, sensor, radius * tmargin, lasers,
+                       matrices)
+
+
+def _light_matrix(lpos: np.ndarray, lx: np.ndarray, shine: np.ndarray) -> np.ndarray:
+    """4x4 matrix of a Blender spot light at lpos shining along `shine`, its local X the sheet normal
+    (the sheet is the light's local YZ plane)."""
+    lz = -shine
+    ly = np.cross(lz, lx)
+    lm = np.eye(4)
+    lm[:3, 0], lm[:3, 1], lm[:3, 2], lm[:3, 3] = lx, ly, lz, lpos
+    return lm
 
 
 def _laser_at(eye: np.ndarray, centre: np.ndarray, angle_rad: float):

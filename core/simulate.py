@@ -151,9 +151,14 @@ def replace_geometry(scan: Scan, camera, lasers, turntable) -> Scan:
 def checker_face_colors(mesh: TriMesh, preset: dict, albedo: float = 0.8) -> np.ndarray:
     """Per-face albedo of capture.texture 'checker', from the face centres in the mesh's own
     coordinates (so it stays on the object in every pose; the Blender rig paints the same)."""
+    return checker_colors(mesh.vertices[mesh.faces].mean(axis=1), mesh.longest_axis, preset, albedo)
+
+
+def checker_colors(points: np.ndarray, longest_axis: float, preset: dict, albedo: float = 0.8) -> np.ndarray:
+    """The preset's checker (capture.texture_period_pct of the object's longest axis,
+    texture_contrast) at these points."""
     cap = preset["capture"]
-    centres = mesh.vertices[mesh.faces].mean(axis=1)
-    return checker_albedo(centres, mesh.longest_axis * cap.get("texture_period_pct", 10.0) / 100.0,
+    return checker_albedo(points, longest_axis * cap.get("texture_period_pct", 10.0) / 100.0,
                           cap.get("texture_contrast", 0.5), albedo)
 
 
