@@ -56,6 +56,7 @@ class VIEW3D_PT_turntable_scanner_rig(_Base, bpy.types.Panel):
         box.prop(s, "stripe_width_px", text="Line Width (px)")
         box.prop(s, "laser_irradiance")
         box.prop(s, "laser_color")
+        box.prop(s, "lasers")
         box = lay.box()
         box.label(text="Camera", icon="CAMERA_DATA")
         row = box.row(align=True)
@@ -95,6 +96,51 @@ class VIEW3D_PT_turntable_scanner_scan(_Base, bpy.types.Panel):
             lay.progress(factor=s.scan_progress, type="BAR", text=s.scan_status or "")
             if s.scan_running:
                 lay.label(text="Esc stops; the frames so far are kept", icon="CANCEL")
+
+
+class VIEW3D_PT_turntable_scanner_realistic(_Base, bpy.types.Panel):
+    """What a real scanner suffers (core.sensor_effects): the same settings for Eevee, Cycles and
+    the analytic renderer."""
+    bl_label = "Realistic Capture"
+    bl_parent_id = "VIEW3D_PT_turntable_scanner"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        s = context.scene.turntable_scanner
+        lay = self.layout
+        lay.use_property_split = True
+        box = lay.box()
+        box.label(text="Sensor", icon="CAMERA_DATA")
+        box.prop(s, "sensor_full_well_e", text="Full Well (e-)")
+        box.prop(s, "sensor_read_noise_e", text="Read Noise (e-)")
+        box.prop(s, "sensor_gain")
+        box.prop(s, "blur_px", text="Defocus Blur (px)")
+        box.prop(s, "frame_format")
+        if s.frame_format == "jpeg":
+            row = box.row(align=True)
+            row.prop(s, "jpeg_quality", text="Quality")
+            row.prop(s, "jpeg_subsampling", text="")
+        box = lay.box()
+        box.label(text="Laser and Scene", icon="LIGHT_SPOT")
+        box.prop(s, "speckle_contrast")
+        box.prop(s, "speckle_grain_px", text="Grain (px)")
+        box.prop(s, "line_width_jitter_px", text="Width Variation (px)")
+        box.prop(s, "ambient")
+        box.prop(s, "texture")
+        if s.texture == "checker":
+            row = box.row(align=True)
+            row.prop(s, "texture_period_pct", text="Squares %")
+            row.prop(s, "texture_contrast")
+        box.prop(s, "effects_seed")
+        box = lay.box()
+        box.label(text="Calibration Error in scan.json", icon="ERROR")
+        box.prop(s, "calib_focal_pct")
+        row = box.row(align=True)
+        row.prop(s, "calib_cx_px", text="Principal (px)")
+        row.prop(s, "calib_cy_px", text="")
+        box.prop(s, "calib_laser_tilt_deg", text="Laser Tilt (deg)")
+        box.prop(s, "calib_laser_shift_mm", text="Laser Shift (mm)")
+        box.prop(s, "calib_axis_tilt_deg", text="Axis Tilt (deg)")
 
 
 class VIEW3D_PT_turntable_scanner_reconstruct(_Base, bpy.types.Panel):
@@ -204,5 +250,5 @@ class VIEW3D_PT_turntable_scanner_teaching(_Base, bpy.types.Panel):
 
 
 CLASSES = (VIEW3D_PT_turntable_scanner, VIEW3D_PT_turntable_scanner_rig, VIEW3D_PT_turntable_scanner_scan,
-           VIEW3D_PT_turntable_scanner_reconstruct, VIEW3D_PT_turntable_scanner_results,
+           VIEW3D_PT_turntable_scanner_realistic, VIEW3D_PT_turntable_scanner_reconstruct, VIEW3D_PT_turntable_scanner_results,
            VIEW3D_PT_turntable_scanner_teaching)

@@ -43,6 +43,18 @@ FIELDS = {
     "mesher": "reconstruct.mesher", "poisson_depth": "reconstruct.poisson_depth",
     "poisson_trim": "reconstruct.poisson_trim", "alpha": "reconstruct.alpha",
     "grid_max_edge": "reconstruct.grid_max_edge", "delaunay_alpha": "reconstruct.delaunay_alpha",
+    "lasers": "rig.lasers",
+    # realistic capture (core.sensor_effects; README "Realistic capture")
+    "frame_format": "capture.frame_format", "jpeg_quality": "capture.jpeg_quality",
+    "jpeg_subsampling": "capture.jpeg_subsampling", "blur_px": "capture.blur_px",
+    "sensor_full_well_e": "capture.sensor_full_well_e", "sensor_read_noise_e": "capture.sensor_read_noise_e",
+    "sensor_gain": "capture.sensor_gain", "speckle_contrast": "capture.speckle_contrast",
+    "speckle_grain_px": "capture.speckle_grain_px", "line_width_jitter_px": "capture.line_width_jitter_px",
+    "effects_seed": "capture.effects_seed", "texture": "capture.texture",
+    "texture_period_pct": "capture.texture_period_pct", "texture_contrast": "capture.texture_contrast",
+    "calib_focal_pct": "capture.calib_focal_pct", "calib_cx_px": "capture.calib_cx_px",
+    "calib_cy_px": "capture.calib_cy_px", "calib_laser_tilt_deg": "capture.calib_laser_tilt_deg",
+    "calib_laser_shift_mm": "capture.calib_laser_shift_mm", "calib_axis_tilt_deg": "capture.calib_axis_tilt_deg",
 }
 RIG_SECTIONS = ("capture", "rig")  # editing these updates the rig in the scene
 
@@ -176,6 +188,64 @@ class ScannerSettings(bpy.types.PropertyGroup):
     ambient: FloatProperty(name="Ambient", default=_d("rig", "ambient", 0.02), min=0.0, max=10.0, **_RIG)
     albedo: FloatProperty(name="Albedo", default=_d("rig", "albedo", 0.8), min=0.01, max=1.0, **_RIG,
                           description="Grey of the matte material given to an object that has none")
+    lasers: IntProperty(name="Lasers", default=_d("rig", "lasers", 1), min=1, max=2, **_RIG,
+                        description="Line lasers: 2 puts a second one on the other side of the camera (each "
+                                    "frame has one laser on; a turn is scanned once per laser)")
+    # realistic capture: what a real camera does to the frames (every one off by default)
+    frame_format: EnumProperty(name="Frames", default=_d("capture", "frame_format", "tiff16"),
+                               items=[("tiff16", "TIFF 16-bit", "16-bit linear TIFF (exact)"),
+                                      ("png8", "PNG 8-bit", "8-bit sRGB PNG (quantised, lossless)"),
+                                      ("jpeg", "JPEG", "8-bit sRGB JPEG of the chosen quality (a real camera's)")],
+                               description="How the frames are stored (preset key capture.frame_format)")
+    jpeg_quality: IntProperty(name="JPEG Quality", default=_d("capture", "jpeg_quality", 95), min=1, max=100)
+    jpeg_subsampling: EnumProperty(name="Chroma", default=_d("capture", "jpeg_subsampling", "4:4:4"),
+                                   items=[("4:4:4", "4:4:4", "Full-resolution colour"),
+                                          ("4:2:2", "4:2:2", "Colour at half the width"),
+                                          ("4:2:0", "4:2:0", "Colour at half the width and height (most cameras)")],
+                                   description="JPEG chroma subsampling")
+    blur_px: FloatProperty(name="Defocus Blur", default=_d("capture", "blur_px", 0.0), min=0.0, max=20.0,
+                           description="Gaussian blur sigma of the optics, in pixels (0: sharp)")
+    sensor_full_well_e: FloatProperty(name="Full Well", default=_d("capture", "sensor_full_well_e", 0.0), min=0.0,
+                                      max=1e7, description="Electrons at full scale: shot noise std at full scale "
+                                                           "is 1/sqrt(this) (7225: 3/255; 0: no shot noise)")
+    sensor_read_noise_e: FloatProperty(name="Read Noise", default=_d("capture", "sensor_read_noise_e", 0.0),
+                                       min=0.0, max=1e5, description="Read noise std, in electrons (needs a full well)")
+    sensor_gain: FloatProperty(name="Gain", default=_d("capture", "sensor_gain", 1.0), min=0.1, max=64.0,
+                               description="Analogue gain: the image is this many times brighter, and clips sooner")
+    speckle_contrast: FloatProperty(name="Speckle", default=_d("capture", "speckle_contrast", 0.0), min=0.0,
+                                    max=1.0, description="Laser speckle contrast: std / mean of the grain on the "
+                                                         "laser light (1: fully developed)")
+    speckle_grain_px: FloatProperty(name="Grain", default=_d("capture", "speckle_grain_px", 1.0), min=0.3,
+                                    max=20.0, description="Speckle grain size (sigma), in pixels")
+    line_width_jitter_px: FloatProperty(name="Width Variation", default=_d("capture", "line_width_jitter_px", 0.0),
+                                        min=0.0, max=20.0,
+                                        description="The laser line widens by a Gaussian of 0 to this sigma (px), "
+                                                    "varying smoothly along it")
+    effects_seed: IntProperty(name="Seed", default=_d("capture", "effects_seed", 0), min=0,
+                              description="Seed of the noise and speckle (each frame's draw depends on it and the "
+                                          "frame index only)")
+    texture: EnumProperty(name="Texture", default=_d("capture", "texture", "none"), **_RIG,
+                          items=[("none", "None", "The object's own materials, else a grey matte"),
+                                 ("checker", "Checker", "A grey and brown 3-D checker on an object without "
+                                                        "materials of its own")],
+                          description="The object's colours (preset key capture.texture)")
+    texture_period_pct: FloatProperty(name="Squares", default=_d("capture", "texture_period_pct", 10.0), min=0.5,
+                                      max=100.0, **_RIG, description="Checker square size, % of the object's longest axis")
+    texture_contrast: FloatProperty(name="Contrast", default=_d("capture", "texture_contrast", 0.5), min=0.0,
+                                    max=1.0, **_RIG, description="Checker: the dark squares reflect (1 - this) as "
+                                                                 "much red light as the light ones")
+    calib_focal_pct: FloatProperty(name="Focal Error %", default=0.0, min=-20.0, max=20.0,
+                                   description="scan.json's focal length is off by this many percent")
+    calib_cx_px: FloatProperty(name="Principal X", default=0.0, min=-500.0, max=500.0,
+                               description="scan.json's principal point is off by this many pixels in x")
+    calib_cy_px: FloatProperty(name="Principal Y", default=0.0, min=-500.0, max=500.0,
+                               description="scan.json's principal point is off by this many pixels in y")
+    calib_laser_tilt_deg: FloatProperty(name="Laser Tilt", default=0.0, min=-10.0, max=10.0,
+                                        description="scan.json's laser plane leans sideways by this many degrees")
+    calib_laser_shift_mm: FloatProperty(name="Laser Shift", default=0.0, min=-100.0, max=100.0,
+                                        description="scan.json's laser plane is moved this many mm along its normal")
+    calib_axis_tilt_deg: FloatProperty(name="Axis Tilt", default=0.0, min=-10.0, max=10.0,
+                                       description="scan.json's turntable axis leans by this many degrees")
     turntable_margin: FloatProperty(name="Turntable Diameter", default=_d("rig", "turntable_margin", 1.3),
                                     min=1.0, max=5.0, **_RIG,
                                     description="Turntable (and working volume) diameter, as a multiple of the "

@@ -80,11 +80,11 @@ def test_two_laser_eevee_scan_reconstructs_like_an_analytic_one(tmp_path, capsys
         u_ray = _stripe_u(ray / "scan_00" / f["file"], "linear")
         assert abs(u_eevee - u_ray) < 1.0, (f["file"], u_eevee, u_ray)
     report = json.loads((out / "report.json").read_text())
-    lc = report["laser_consistency"]
-    assert set(lc["points"]) == {"0", "1"} and lc["warning"] is None
+    assert set(report["laser_consistency"]["points"]) == {"0", "1"}
     from turntable_scanner.core.evaluate import point_to_mesh
     from turntable_scanner.core.mesh_io import read_mesh
     truth = read_mesh(out / "truth.ply")
-    pts = read_cloud(out / "cloud.ply")[0]
-    d = point_to_mesh(pts, truth) / truth.longest_axis
-    assert np.percentile(d, 95) < 0.01 and np.median(d) < 0.003
+    for k in (0, 1):  # each laser's points on the object (3 steps: the lasers see different profiles)
+        pts = read_cloud(out / f"cloud_laser_{k}.ply")[0]
+        d = point_to_mesh(pts, truth) / truth.longest_axis
+        assert len(pts) > 50 and np.percentile(d, 95) < 0.01 and np.median(d) < 0.003
