@@ -26,7 +26,7 @@ import numpy as np
 from ..core import pipeline
 from ..core.errors import InputError
 from ..core.images import read_frame
-from ..core.mesh_io import TriMesh, write_mesh
+from ..core.mesh_io import TriMesh, read_face_colors, write_mesh
 from ..core.progress import Progress
 from ..core.scan_format import FRAME_DIR, SCAN_JSON, Scan, check_output, chunk_steps, save_scan, turntable_frames
 from ..core.sensor_effects import (apply_effects, calibration_error, calibration_record, effects_from_preset,
@@ -64,7 +64,7 @@ class ScanJob:
                   "file_format": {"tiff16": "TIFF 16-bit linear", "png8": "PNG 8-bit sRGB",
                                   "jpeg": "JPEG 8-bit sRGB"}[self.effects.frame_format],
                   "blender": bpy.app.version_string, "preset": preset.get("name"),
-                  **({"texture": "checker"} if cap.get("texture") == "checker" else {}),
+                  **({"texture": cap["texture"]} if cap.get("texture", "none") != "none" else {}),
                   **({"effects": self.effects.record()} if self.effects.active else {})}
         # a calibration error: the rig renders the true geometry, scan.json records a wrong one
         error = calibration_error(preset)
@@ -387,18 +387,34 @@ def scan_file(mesh_spec: str, out_dir, preset: dict, resume: bool = False, progr
         steps = range(int(preset["capture"].get("frames", 400)))
     chunk = {"pose": pose, "steps": steps}
     reconstruct = reconstruct and steps is None
+    colors = mesh_colors(mesh_spec, mesh, preset)
     if preset["capture"].get("engine") == "raycast":
         return _raycast_scan(mesh, name, out_dir, preset, resume, progress_stream, reconstruct, check["units"], extra,
-                             poses, pose_seed, registration, chunk)
+                             poses, pose_seed, registration, chunk, colors)
     scene = reset_scene()
     ob = (rigmod.mesh_object_from_file("suzanne", up=up) if mesh_spec.lower() == "suzanne"
           else rigmod.object_from_trimesh(mesh, name))
+    if colors is not None:
+        rigmod.set_face_colors(ob.data, colors)
     job = ObjectScan(scene, ob, out_dir, preset, poses, pose_seed, resume=resume, progress_stream=progress_stream,
                      object_name=name, units=check["units"], **chunk)
     job.run()
     if not reconstruct:
         return {"scan_dir": str(job.jobs[0].scan_dir)}
     return job.reconstruct(progress_stream, extra, registration)
+
+
+def mesh_colors(mesh_spec: str, mesh: TriMesh, preset: dict):
+    """capture.texture 'mesh': the mesh file's own colours, a linear albedo per face
+    (core.mesh_io.read_face_colors); None for the other textures. A file without colours is an error."""
+    if preset["capture"].get("texture", "none") != "mesh":
+        return None
+    colors = None if mesh_spec.lower() == "suzanne" else read_face_colors(mesh_spec)
+    if colors is None or len(colors) != len(mesh.faces):
+        raise InputError(f"capture.texture 'mesh' scans the mesh's own vertex colours, and {mesh_spec} has none; "
+                         "expected a PLY/OBJ with vertex colours, or texture 'checker' or 'none'",
+                         preset.get("name"), "capture.texture")
+    return colors
 
 
 def load_checked_mesh(mesh_spec: str, up: str = "+Z", units: str = "auto", max_faces: int = MAX_FACES):
@@ -425,7 +441,8 @@ def load_trimesh(mesh_spec: str, up: str = "+Z") -> TriMesh:
 
 
 def _raycast_scan(mesh, name, out_dir, preset, resume, progress_stream, reconstruct, units="m", extra=None,
-                  poses="1", pose_seed: int = 0, registration: dict | None = None, chunk: dict | None = None):
+                  poses="1", pose_seed: int = 0, registration: dict | None = None, chunk: dict | None = None,
+                  colors=None):
     """The analytic renderer (core.simulate) instead of Blender's: same scan contract, no GPU path.
     `chunk` ({"pose", "steps"}): only those frames (simulate_poses, simulate_scan)."""
     from ..core.poses import check_pose_index
@@ -434,7 +451,7 @@ def _raycast_scan(mesh, name, out_dir, preset, resume, progress_stream, reconstr
     chunk = chunk or {}
     timer = StageTimer()
     # the preset's ambient light (as Eevee's world colour); the renderer's own default otherwise
-    settings = RaycastSettings(ambient=float(preset["rig"].get("ambient", RaycastSettings.ambient)))
+    settings = RaycastSettings(ambient=float(preset["rig"].get("ambient", RaycastSettings.ambient)), face_colors=colors)
     with timer.stage("render"):
         if str(poses).strip() == "1":
             check_pose_index(chunk.get("pose"), 1)

@@ -226,6 +226,8 @@ class ScannerSettings(bpy.types.PropertyGroup):
                                           "frame index only)")
     texture: EnumProperty(name="Texture", default=_d("capture", "texture", "none"), **_RIG,
                           items=[("none", "None", "The object's own materials, else a grey matte"),
+                                 ("mesh", "Mesh Colours", "The mesh file's own vertex colours (scans of a "
+                                                          "coloured PLY/OBJ); in the scene, the object's materials"),
                                  ("checker", "Checker", "A grey and brown 3-D checker on an object without "
                                                         "materials of its own")],
                           description="The object's colours (preset key capture.texture)")

@@ -281,8 +281,11 @@ def _object_material(ob, preset: dict, albedo: float) -> None:
     me = ob.data
     if _own_materials(ob):
         return
-    if preset["capture"].get("texture", "none") == "checker":
+    texture = preset["capture"].get("texture", "none")
+    if texture == "checker":
         _checker_texture(me, preset, albedo)
+    elif texture == "mesh" and CHECKER_ATTRIBUTE in me.attributes:  # the file's colours (set_face_colors)
+        _face_color_material(me)
     elif not me.materials or me.materials[0].name == CHECKER_MATERIAL:
         me.materials.clear()
         me.materials.append(_matte("Scanner Object", albedo))
@@ -299,10 +302,21 @@ def _checker_texture(me, preset: dict, albedo: float) -> None:
     centres = np.empty(n * 3)
     me.polygons.foreach_get("center", centres)
     longest = float((co.max(axis=0) - co.min(axis=0)).max()) if len(co) else 1.0
-    colors = checker_colors(centres.reshape(-1, 3), longest, preset, albedo)
+    set_face_colors(me, checker_colors(centres.reshape(-1, 3), longest, preset, albedo))
+    _face_color_material(me)
+
+
+def set_face_colors(me, colors: np.ndarray) -> None:
+    """A linear RGB albedo per polygon as the face colour attribute the rig's material reads (the
+    analytic renderer's face_colors; a mesh made by mesh_from_trimesh has one polygon per face)."""
+    n = len(me.polygons)
     attr = me.attributes.get(CHECKER_ATTRIBUTE) or me.attributes.new(CHECKER_ATTRIBUTE, "FLOAT_COLOR", "FACE")
-    rgba = np.concatenate([colors, np.ones((n, 1), np.float32)], axis=1)
-    attr.data.foreach_set("color", rgba.astype(np.float32).ravel())
+    rgba = np.concatenate([np.asarray(colors, np.float32).reshape(n, 3), np.ones((n, 1), np.float32)], axis=1)
+    attr.data.foreach_set("color", rgba.ravel())
+
+
+def _face_color_material(me) -> None:
+    """The rig's matte material whose base colour is the face colour attribute."""
     mat = bpy.data.materials.get(CHECKER_MATERIAL) or _matte(CHECKER_MATERIAL, 1.0)
     nt = node_tree(mat)
     bsdf = next((nd for nd in nt.nodes if nd.type == "BSDF_PRINCIPLED"), None)

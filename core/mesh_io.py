@@ -73,6 +73,18 @@ def read_mesh(path) -> TriMesh:
     return mesh
 
 
+def read_face_colors(path) -> np.ndarray | None:
+    """The mesh file's own colours as a linear RGB albedo per triangle (the mean of its vertices'
+    colours, read as sRGB), in read_mesh's face order; None when the file has no vertex colours."""
+    import open3d as o3d
+    from .images import srgb_to_linear
+    m = o3d.io.read_triangle_mesh(str(path), enable_post_processing=False)
+    if not m.has_vertex_colors() or len(m.triangles) == 0:
+        return None
+    col = srgb_to_linear(np.clip(np.asarray(m.vertex_colors, np.float64), 0.0, 1.0))
+    return col[np.asarray(m.triangles)].mean(axis=1).astype(np.float32)
+
+
 def _atomic_target(path: Path) -> Path:
     return path.with_name(f".{path.stem}.tmp{os.getpid()}{path.suffix}")
 

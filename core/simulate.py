@@ -108,7 +108,8 @@ def simulate_scan(mesh: TriMesh, out_dir, preset: dict, settings: RaycastSetting
                         "noise": settings.noise, "seed": settings.seed, "preset": preset.get("name"),
                         **({"supersample": settings.supersample} if settings.supersample > 1 else {}),
                         **({"ambient": settings.ambient} if settings.ambient != RaycastSettings.ambient else {}),
-                        **({"texture": "checker"} if preset["capture"].get("texture") == "checker" else {}),
+                        **({"texture": preset["capture"]["texture"]}
+                           if preset["capture"].get("texture", "none") != "none" else {}),
                         **({"effects": fx.record()} if fx.active else {})},
                 truth={"mesh": "../truth.ply", "pose": (np.eye(4) if truth_pose is None else truth_pose).tolist(),
                        **({"calibration": calibration_record(geo.camera, lasers, geo.turntable, error)}

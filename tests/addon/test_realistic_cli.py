@@ -4,6 +4,7 @@ noise, blur, speckle and a texture, a laser plane 0.3 degrees off in scan.json, 
 import json
 
 import numpy as np
+import pytest
 
 from turntable_scanner.addon import cli
 
@@ -27,3 +28,35 @@ def test_realistic_raycast_scan_runs_end_to_end_and_reconstructs(tmp_path, capsy
     # 60 frames at 384x216 of a realistic camera: a mesh close to the object, not a perfect one
     assert acc["forward_pct"] > 95.0 and acc["backward_pct"] > 60.0
     assert report["points"]["after_cluster_filter"] > 3000
+
+
+def test_mesh_texture_scans_the_files_own_colours(tmp_path, capsys):
+    import open3d as o3d
+    from turntable_scanner.core.images import read_frame
+    from turntable_scanner.core.mesh_io import read_face_colors, read_mesh
+    from turntable_scanner.core.presets import load_preset
+    m = o3d.geometry.TriangleMesh.create_sphere(radius=0.1, resolution=24)
+    v = np.asarray(m.vertices)
+    m.vertex_colors = o3d.utility.Vector3dVector(np.where(v[:, 2:3] > 0, [0.3, 0.9, 0.3], [0.8, 0.8, 0.8]))
+    path = tmp_path / "painted.ply"
+    o3d.io.write_triangle_mesh(str(path), m)
+    colors = read_face_colors(path)
+    assert colors.shape == (len(read_mesh(path).faces), 3)
+    assert colors[:, 1].max() == pytest.approx(0.9 ** 2.2, rel=0.05)  # sRGB colours, as linear albedo
+    p = load_preset("quick")
+    p["capture"].update({"texture": "mesh", "engine": "raycast"})
+    preset = tmp_path / "mesh-colours.json"
+    preset.write_text(json.dumps({k: p[k] for k in ("capture", "rig", "reconstruct")}))
+    out = tmp_path / "s"
+    assert cli.run(["scan", str(path), "--out", str(out), "--preset", str(preset), "--frames", "2",
+                    "--resolution", "15", "--no-reconstruct"]) == 0
+    assert json.loads((out / "scan_00/scan.json").read_text())["render"]["texture"] == "mesh"
+    img = read_frame(out / "scan_00/frames/laser_0000.tif")
+    lit = img[..., 1] > 0.003
+    green = lit & (img[..., 1] > 2 * img[..., 2])
+    grey = lit & (abs(img[..., 1] - img[..., 2]) < 0.1 * img[..., 1])
+    assert green.sum() > 100 and grey.sum() > 100
+    # a mesh without colours is a clear error naming the key
+    assert cli.run(["scan", "suzanne", "--out", str(tmp_path / "x"), "--preset", str(preset), "--frames", "2",
+                    "--resolution", "15"]) == cli.EXIT_INPUT
+    assert "capture.texture" in capsys.readouterr().err

@@ -72,7 +72,7 @@ def test_poses_and_laser_colour_are_validated():
     ("capture.sensor_full_well_e", -5, "0.0 to 10000000.0"),
     ("capture.calib_laser_tilt_deg", 12.0, "-10.0 to 10.0"),
     ("capture.frame_format", "bmp", "['tiff16', 'png8', 'jpeg']"),
-    ("capture.texture", "marble", "['none', 'checker']"),
+    ("capture.texture", "marble", "['none', 'mesh', 'checker']"),
     ("capture.jpeg_subsampling", "4:1:1", "4:2:0"),
 ])
 def test_realistic_capture_keys_name_the_field_and_the_range(dotted, bad, expected):
