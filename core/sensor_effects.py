@@ -10,7 +10,7 @@ Physical order (`apply_effects`):
    (preset `rig.ambient`: Eevee's world colour, the analytic renderer's ambient term).
 2. optics: defocus blur, a Gaussian of `blur_px` sigma.
 3. sensor: the light collected as electrons (`sensor_full_well_e` at full scale) with Poisson shot
-   noise, Gaussian read noise (`sensor_read_noise_e`), analogue gain (`sensor_gain`), clipping.
+   noise (its Gaussian limit above 30 electrons), Gaussian read noise (`sensor_read_noise_e`), analogue gain (`sensor_gain`), clipping.
 4. encoding (`write_encoded_frame`): 16-bit linear TIFF (default), 8-bit sRGB PNG, or 8-bit sRGB
    JPEG of a quality and chroma subsampling.
 
@@ -130,8 +130,8 @@ def speckle_field(shape, contrast: float, grain_px: float, rng: np.random.Genera
     """A multiplicative speckle factor (mean 1, std `contrast`): fully developed speckle (|complex
     Gaussian field|^2, exponential intensities, grains of `grain_px` sigma), mixed with 1."""
     from scipy.ndimage import gaussian_filter
-    re = gaussian_filter(rng.standard_normal(shape).astype(np.float32), grain_px, mode="wrap")
-    im = gaussian_filter(rng.standard_normal(shape).astype(np.float32), grain_px, mode="wrap")
+    re = gaussian_filter(rng.standard_normal(shape, dtype=np.float32), grain_px, mode="wrap")
+    im = gaussian_filter(rng.standard_normal(shape, dtype=np.float32), grain_px, mode="wrap")
     inten = re * re + im * im
     inten /= max(float(inten.mean()), 1e-12)
     return ((1.0 - contrast) + contrast * inten).astype(np.float32)
@@ -164,6 +164,9 @@ def widen_rows(strength: np.ndarray, sigma_rows: np.ndarray, levels: int = 6) ->
     return ((1 - t) * stack[k, rows] + t * stack[k + 1, rows]).astype(np.float32)
 
 
+LASER_FLOOR = 1e-3  # laser light below this (linear) is left as it is: no speckle, no widening
+
+
 def apply_effects(img: np.ndarray, fx: SensorEffects, frame_index: int, laser_on: bool = True,
                   laser_color=(1.0, 0.0, 0.0), laser_id: int = 0) -> np.ndarray:
     """The frame a camera would record of this clean linear frame (H, W, 3 in [0, 1]): laser
@@ -176,27 +179,50 @@ def apply_effects(img: np.ndarray, fx: SensorEffects, frame_index: int, laser_on
     out = img.copy()
     if laser_on and (fx.speckle_contrast > 0 or fx.line_width_jitter_px > 0):
         strength, colour = split_laser(out, laser_color)
-        base = out - strength[..., None] * colour
-        s = strength
-        if fx.line_width_jitter_px > 0:  # the laser's own line: seeded per laser, not per frame
-            sig = width_profile(h, fx.line_width_jitter_px, np.random.default_rng([int(fx.seed), 1000 + int(laser_id)]))
-            s = widen_rows(s, sig)
-        if fx.speckle_contrast > 0:
-            s = s * speckle_field((h, w), fx.speckle_contrast, fx.speckle_grain_px, frame_rng(fx, frame_index, laser_on, 1))
-        out = base + s[..., None] * colour
+        # the laser light's bounding box (with room for the widening): the work is done there only
+        rows, cols = np.nonzero(strength > LASER_FLOOR)
+        if rows.size:
+            m = int(np.ceil(4 * fx.line_width_jitter_px)) + 2
+            r0, r1 = rows.min(), rows.max() + 1
+            c0, c1 = max(0, cols.min() - m), min(w, cols.max() + 1 + m)
+            box = (slice(r0, r1), slice(c0, c1))
+            s = strength[box]
+            base = out[box] - s[..., None] * colour
+            if fx.line_width_jitter_px > 0:  # the laser's own line: seeded per laser, not per frame
+                sig = width_profile(h, fx.line_width_jitter_px,
+                                    np.random.default_rng([int(fx.seed), 1000 + int(laser_id)]))
+                s = widen_rows(s, sig[r0:r1])
+            if fx.speckle_contrast > 0:
+                s = s * speckle_field(s.shape, fx.speckle_contrast, fx.speckle_grain_px,
+                                      frame_rng(fx, frame_index, laser_on, 1))
+            out[box] = base + s[..., None] * colour
     if fx.blur_px > 0:
         from scipy.ndimage import gaussian_filter
         out = gaussian_filter(out, (fx.blur_px, fx.blur_px, 0), mode="nearest")
     out = np.maximum(out, 0.0)
     if fx.full_well_e > 0:
-        rng = frame_rng(fx, frame_index, laser_on, 2)
-        e = rng.poisson(out.astype(np.float64) * fx.full_well_e).astype(np.float64)
-        if fx.read_noise_e > 0:
-            e += rng.normal(0.0, fx.read_noise_e, e.shape)
-        out = (fx.gain / fx.full_well_e) * e
+        out = (fx.gain / fx.full_well_e) * collect_electrons(out * np.float32(fx.full_well_e), fx.read_noise_e,
+                                                             frame_rng(fx, frame_index, laser_on, 2))
     elif fx.gain != 1.0:
         out = fx.gain * out
     return np.clip(out, 0.0, 1.0).astype(np.float32)
+
+
+POISSON_EXACT_BELOW = 30.0  # electrons: fewer are drawn from the Poisson law, more from its Gaussian limit
+
+
+def collect_electrons(mean_e: np.ndarray, read_noise_e: float, rng: np.random.Generator) -> np.ndarray:
+    """Electrons read out of pixels expecting `mean_e`: shot noise (Poisson; above
+    POISSON_EXACT_BELOW electrons its Gaussian limit, mean and variance lam, a tenth of the time)
+    plus Gaussian read noise of `read_noise_e` electrons (float32)."""
+    lam = np.asarray(mean_e, np.float32)
+    z = rng.standard_normal(lam.shape, dtype=np.float32)
+    e = lam + np.sqrt(lam + np.float32(read_noise_e ** 2)) * z
+    few = (lam < POISSON_EXACT_BELOW) & (lam > 0)  # no light: no shot noise (Poisson(0) is 0)
+    e[lam <= 0] = np.float32(read_noise_e) * z[lam <= 0]
+    if few.any():
+        e[few] = rng.poisson(lam[few]).astype(np.float32) + np.float32(read_noise_e) * z[few]
+    return e
 
 
 def noise_std(fx: SensorEffects, level: float) -> float:
@@ -209,6 +235,20 @@ def noise_std(fx: SensorEffects, level: float) -> float:
 
 # ---------------------------------------------------------------- encoding
 
+_SRGB8 = None
+
+
+def srgb8(rgb_linear: np.ndarray) -> np.ndarray:
+    """8-bit sRGB of linear [0, 1] values, through a table over 16-bit linear levels (the table's
+    step is under 1/20 of an 8-bit step)."""
+    global _SRGB8
+    if _SRGB8 is None:
+        from .images import linear_to_srgb
+        _SRGB8 = np.round(linear_to_srgb(np.arange(65536) / 65535.0) * 255).astype(np.uint8)
+    idx = np.round(np.clip(np.asarray(rgb_linear, np.float32), 0.0, 1.0) * np.float32(65535)).astype(np.uint16)
+    return _SRGB8[idx]
+
+
 def write_encoded_frame(path: Path, rgb_linear: np.ndarray, fx: SensorEffects, compression: str = "deflate") -> None:
     """Write a linear frame as fx.frame_format says, atomically: 16-bit linear TIFF
     (core.simulate.write_frame), or 8-bit sRGB PNG / JPEG (imageio, Pillow)."""
@@ -218,8 +258,7 @@ def write_encoded_frame(path: Path, rgb_linear: np.ndarray, fx: SensorEffects, c
         write_frame(path, rgb_linear, compression)
         return
     import imageio.v3 as iio
-    from .images import linear_to_srgb
-    img = np.round(linear_to_srgb(np.asarray(rgb_linear, np.float64)) * 255).astype(np.uint8)
+    img = srgb8(rgb_linear)
     tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}{path.suffix}")
     if fx.frame_format == "jpeg":
         iio.imwrite(tmp, img, extension=".jpg", quality=int(fx.jpeg_quality),
