@@ -123,7 +123,7 @@ def test_effects_off_write_the_same_bytes_as_before(tmp_path):
     img = synthetic_stripe_image(np.full(20, 50.0), width=100, noise=2 / 255)
     fx = effects_from_preset(load_preset("default"))
     assert not fx.active and fx.suffix == ".tif" and fx.encoding == "linear"
-    assert apply_effects(img, fx, 0) is not None and np.array_equal(apply_effects(img, fx, 0), img)
+    assert np.array_equal(apply_effects(img, fx, 0), img)
     write_frame(tmp_path / "a.tif", img)
     write_encoded_frame(tmp_path / "b.tif", img, fx)
     assert (tmp_path / "a.tif").read_bytes() == (tmp_path / "b.tif").read_bytes()
