@@ -8,7 +8,8 @@ Each condition is the default preset with `capture.engine` raycast, the frames a
 given, and that condition's keys set as the `realistic` preset sets them ("all" is the realistic
 preset itself, same frames and resolution); every scan goes through the command line's `scan`
 (render, core.sensor_effects, write, reconstruct, evaluate). Writes OUT/<condition>/ (the scan and
-its result), OUT/realistic.md (the table) and OUT/realistic.json. A condition whose result is on
+its result), OUT/realistic.md (the table) and OUT/realistic.json; with two lasers, the median gap
+between their surfaces (report.json laser_consistency) in % of L. A condition whose result is on
 disk is read back, not rescanned (delete its folder to redo it).
 """
 
@@ -26,6 +27,7 @@ except ImportError:
     pass
 
 from turntable_scanner.addon import cli
+from turntable_scanner.core.mesh_io import read_mesh
 from turntable_scanner.core.presets import load_preset
 
 REAL = load_preset("realistic")
@@ -45,18 +47,41 @@ CONDITIONS = {
     "texture": _keys("texture", "texture_period_pct", "texture_contrast"),
     "calibration": _keys("calib_laser_tilt_deg"),
     "all": "realistic",
+    # beyond the realistic preset: what a FabScanPi's camera and second laser add
+    "all + 4:2:0 chroma": ("realistic", {"capture.jpeg_subsampling": "4:2:0"}),
+    "all + two lasers": ("realistic", {"rig.lasers": 2}),
 }
 
 
+def _split(over):
+    """(base preset name, overrides) of a CONDITIONS entry."""
+    if over == "realistic":
+        return "realistic", {}
+    if isinstance(over, tuple):
+        return over
+    return "default", over
+
+
+def _label(over) -> str:
+    base, keys = _split(over)
+    text = ", ".join(f"`{k}` {v}" for k, v in keys.items())
+    return ("the realistic preset" + (f" + {text}" if text else "")) if base == "realistic" else (text or "-")
+
+
+def _slug(name: str) -> str:
+    return "".join(c if c.isalnum() else "_" for c in name).strip("_")
+
+
 def preset_file(out: Path, name: str, over, frames: int, resolution: int) -> Path:
-    base = load_preset("realistic" if over == "realistic" else "default")
+    base_name, keys = _split(over)
+    base = load_preset(base_name)
     data = {k: base[k] for k in ("capture", "rig", "reconstruct")}
-    for dotted, value in ({} if over == "realistic" else over).items():
+    for dotted, value in keys.items():
         section, key = dotted.split(".")
         data[section][key] = value
     data["capture"].update({"engine": "raycast", "frames": frames, "resolution_percent": resolution})
-    path = out / f"preset_{name}.json"
-    path.write_text(json.dumps({"name": f"realistic-table-{name}", "description": f"tools/realistic_table.py: {name}",
+    path = out / f"preset_{_slug(name)}.json"
+    path.write_text(json.dumps({"name": f"realistic-table-{_slug(name)}", "description": f"tools/realistic_table.py: {name}",
                                 **data}, indent=1))
     return path
 
@@ -74,7 +99,7 @@ def main(argv=None) -> int:
     for name, over in CONDITIONS.items():
         if a.only and name not in a.only:
             continue
-        res = a.out / name
+        res = a.out / _slug(name)
         if not (res / "report.json").exists():
             t0 = time.perf_counter()
             rc = cli.run(["scan", a.object, "--out", str(res), "--preset",
@@ -86,17 +111,23 @@ def main(argv=None) -> int:
                       "max_forward_pct_L": (acc.get("forward") or {}).get("max_pct_L"),
                       "fscore_0_5pct": acc.get("fscore_0_5pct"),
                       "points": (rep.get("points") or {}).get("after_cluster_filter"),
-                      "keys": over if isinstance(over, dict) else "the realistic preset"}
+                      "keys": _label(over),
+                      "laser_gap_median": (rep.get("laser_consistency") or {}).get("gap_median"),
+                      "laser_warning": bool((rep.get("laser_consistency") or {}).get("warning")),
+                      "L": read_mesh(res / "truth.ply").longest_axis}
     (a.out / "realistic.json").write_text(json.dumps(rows, indent=1))
     clean = rows.get("clean")
-    lines = ["| condition | preset keys | forward % | backward % | max forward % of L | F-score 0.5 % | points |",
-             "|---|---|---|---|---|---|---|"]
+    lines = ["| condition | preset keys | forward % | backward % | max forward % of L | F-score 0.5 % | points | "
+             "two lasers' gap, % of L |",
+             "|---|---|---|---|---|---|---|---|"]
     for name, r in rows.items():
-        keys = r["keys"] if isinstance(r["keys"], str) else ", ".join(f"`{k}` {v}" for k, v in r["keys"].items()) or "-"
+        keys = r["keys"]
         d = (lambda k: f" ({r[k] - clean[k]:+.2f})" if clean and name != "clean" and r[k] is not None else "")
+        gap = "-" if r["laser_gap_median"] is None else \
+            f"{100 * r['laser_gap_median'] / r['L']:.3f}{' (warned)' if r['laser_warning'] else ''}"
         lines.append(f"| {name} | {keys} | {r['forward_pct']:.2f}{d('forward_pct')} | "
                      f"{r['backward_pct']:.2f}{d('backward_pct')} | {r['max_forward_pct_L']:.3f} | "
-                     f"{r['fscore_0_5pct']:.2f} | {r['points']} |")
+                     f"{r['fscore_0_5pct']:.2f} | {r['points']} | {gap} |")
     (a.out / "realistic.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
