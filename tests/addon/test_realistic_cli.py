@@ -60,3 +60,21 @@ def test_mesh_texture_scans_the_files_own_colours(tmp_path, capsys):
     assert cli.run(["scan", "suzanne", "--out", str(tmp_path / "x"), "--preset", str(preset), "--frames", "2",
                     "--resolution", "15"]) == cli.EXIT_INPUT
     assert "capture.texture" in capsys.readouterr().err
+
+
+def test_realistic_frames_split_over_two_processes_are_the_bytes_of_one(tmp_path, capsys):
+    """Noise and speckle are seeded per frame: two processes (--jobs 2) write the frames one does,
+    for both lasers."""
+    from turntable_scanner.core.presets import load_preset
+    p = load_preset("realistic")
+    p["rig"]["lasers"] = 2
+    preset = tmp_path / "two-laser-realistic.json"
+    preset.write_text(json.dumps({k: p[k] for k in ("capture", "rig", "reconstruct")}))
+    args = ["suzanne", "--preset", str(preset), "--frames", "6", "--resolution", "10", "--engine", "raycast",
+            "--no-reconstruct"]
+    assert cli.run(["scan", *args, "--out", str(tmp_path / "one")]) == cli.EXIT_OK
+    assert cli.run(["scan", *args, "--out", str(tmp_path / "two"), "--jobs", "2"]) == cli.EXIT_OK
+    frames = {d: {p.name: p.read_bytes() for p in sorted((tmp_path / d).glob("scan_00/frames/*"))}
+              for d in ("one", "two")}
+    assert len(frames["one"]) == 12 and all(n.endswith(".jpg") for n in frames["one"])
+    assert frames["one"] == frames["two"]
