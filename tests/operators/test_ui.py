@@ -251,3 +251,21 @@ def test_two_pose_scan_from_the_panel_cancelled_in_its_second_pose_resumes_to_th
     assert resumed["points"] == whole["points"] and resumed["accuracy"] == whole["accuracy"]
     for name in ("cloud.ply", "mesh.ply"):
         assert (tmp_path / "cut" / name).read_bytes() == (tmp_path / "whole" / name).read_bytes()
+
+
+def test_realistic_settings_go_back_off_with_another_preset(registered, suzanne):
+    from turntable_scanner.core.sensor_effects import calibration_error, effects_from_preset
+    suzanne()
+    s = bpy.context.scene.turntable_scanner
+    s.preset = "realistic"
+    p = s.preset_dict()
+    assert effects_from_preset(p).frame_format == "jpeg" and calibration_error(p) == {"calib_laser_tilt_deg": 0.3}
+    assert (s.frame_format, s.texture, s.blur_px) == ("jpeg", "checker", 1.0)
+    s.preset = "default"
+    p = s.preset_dict()
+    assert not effects_from_preset(p).active and calibration_error(p) == {} and p["capture"]["texture"] == "none"
+    s.lasers = 2  # the rig follows: a second laser and its sheet
+    assert bpy.ops.scanner.create_rig() == {"FINISHED"}
+    assert {"Scanner Laser", "Scanner Laser 2", "Scanner Laser Sheet 2"} <= set(bpy.data.objects.keys())
+    s.lasers = 1
+    assert "Scanner Laser 2" not in bpy.data.objects and "Scanner Laser Sheet 2" not in bpy.data.objects
