@@ -7,7 +7,7 @@ COMPAT_BIN := .venv-compat/bin
 PLATFORMS ?= linux-x64
 BLENDERS ?= 4.2 5.1
 
-.PHONY: setup setup-compat demo test test-compat extension compare meshers poses bench clean
+.PHONY: setup setup-compat demo test test-compat extension compare meshers poses bench capture-sweep clean
 
 setup:
 	@bash tools/setup.sh
@@ -76,3 +76,13 @@ poses: setup
 		$(BIN)/turntable-scanner scan $$f --up $$up --out out/poses/$$n $(POSES_CAPTURE); \
 		echo $$? > out/poses/$$n/exit_code; done
 	$(BIN)/python tools/poses_table.py out/poses
+
+# The README's capture table (frames a turn x resolution, issue 18): Suzanne and two shared meshes,
+# --poses auto, analytic renderer, default preset; 400 frames at each resolution, 200 and 100 from
+# the same frames (reconstruct --image-skip 2/4), 300 at 50 %. Hours on 2 cores; reruns continue.
+# The Eevee column needs out/bench/eevee.json from `make bench` (bench --eevee).
+SWEEP_OBJECTS := suzanne tests/data/meshes/vase_blackVase_ggg.ply tests/data/meshes/bust_demosthenes_lowres.ply@+Y
+
+capture-sweep: setup
+	$(BIN)/python tools/capture_sweep.py run out/sweep $(SWEEP_OBJECTS) --resolutions 50 60 30 --frames 300
+	$(BIN)/python tools/capture_sweep.py table out/sweep --eevee out/bench/eevee.json

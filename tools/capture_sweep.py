@@ -61,6 +61,7 @@ def rows(out: Path) -> list[dict]:
                       "poses": len(r.get("scans", [])), "image": (r.get("scans") or [{}])[0].get("image"),
                       "forward_pct": acc.get("forward_pct"), "max_fwd_pct_L": (acc.get("forward") or {}).get("max_pct_L"),
                       "backward_pct": acc.get("backward_pct"), "backward_scannable_pct": acc.get("backward_scannable_pct"),
+                      "fscore_0_5pct": acc.get("fscore_0_5pct"),
                       "reconstruct_s": (r.get("timings_s") or {}).get("reconstruct_total")})
     return found
 
@@ -69,22 +70,25 @@ def table(out: Path, eevee: Path | None) -> str:
     data = rows(out)
     spf = {}
     if eevee is not None and eevee.exists():
-        spf = {int(v["resolution_pct"]): v["seconds_per_frame"] for v in json.loads(eevee.read_text())["resolutions"]}
+        res = json.loads(eevee.read_text())["resolutions"]  # bench's eevee.json holds it under "resolutions" too
+        res = res["resolutions"] if isinstance(res, dict) else res
+        spf = {int(v["resolution_pct"]): v["seconds_per_frame"] for v in res}
     ref = {(d["object"], d["resolution_pct"]): d for d in data if d["frames"] == 400}
     top = {d["object"]: d for d in data if d["frames"] == 400 and d["resolution_pct"] == 60}
     head = ["object", "resolution % (image)", "frames", "poses", "forward %", "max fwd % L", "backward %",
-            "backward on scannable %", "vs 400 frames, same res (points)", "vs 400 frames at 60 % (points)",
+            "backward on scannable %", "F-score 0.5 % L", "backward vs 400 frames, same res (points)",
+            "backward vs 400 frames at 60 % (points)",
             "Eevee capture min", "reconstruct s"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     fmt = lambda x, d=2: "-" if x is None else f"{x:.{d}f}"  # noqa: E731
     for d in sorted(data, key=lambda d: (d["object"], d["resolution_pct"], d["frames"])):
         same, best = ref.get((d["object"], d["resolution_pct"])), top.get(d["object"])
-        delta = lambda r: None if r is None or d["backward_scannable_pct"] is None else d["backward_scannable_pct"] - r["backward_scannable_pct"]  # noqa: E731
+        delta = lambda r: None if r is None or d["backward_pct"] is None else d["backward_pct"] - r["backward_pct"]  # noqa: E731
         minutes = spf[d["resolution_pct"]] * d["frames"] * d["poses"] / 60 if d["resolution_pct"] in spf else None
         img = "x".join(map(str, d["image"])) if d["image"] else "?"
         lines.append(f"| {d['object']} | {d['resolution_pct']} ({img}) | {d['frames']} | {d['poses']} | "
                      f"{fmt(d['forward_pct'])} | {fmt(d['max_fwd_pct_L'], 3)} | {fmt(d['backward_pct'])} | "
-                     f"{fmt(d['backward_scannable_pct'])} | {fmt(delta(same))} | {fmt(delta(best))} | "
+                     f"{fmt(d['backward_scannable_pct'])} | {fmt(d['fscore_0_5pct'])} | {fmt(delta(same))} | {fmt(delta(best))} | "
                      f"{fmt(minutes, 0)} | {fmt(d['reconstruct_s'], 1)} |")
     text = "\n".join(lines) + "\n"
     (out / "sweep.md").write_text(text)
@@ -101,16 +105,16 @@ def picture(data: list[dict], path: Path) -> None:
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
     for obj in objects:
         for res in sorted({d["resolution_pct"] for d in data if d["object"] == obj}):
-            pts = sorted((d["frames"], d["backward_scannable_pct"], d["max_fwd_pct_L"]) for d in data
-                         if d["object"] == obj and d["resolution_pct"] == res and d["backward_scannable_pct"] is not None)
+            pts = sorted((d["frames"], d["fscore_0_5pct"], d["max_fwd_pct_L"]) for d in data
+                         if d["object"] == obj and d["resolution_pct"] == res and d["fscore_0_5pct"] is not None)
             if not pts:
                 continue
             f, b, m = zip(*pts)
             label = f"{obj} {res} %"
             axes[0].plot(f, b, marker="o", label=label)
             axes[1].plot(f, m, marker="o", label=label)
-    axes[0].set(xlabel="frames a turn", ylabel="backward on the scannable surface (%)",
-                title="Coverage (analytic renderer, --poses auto)")
+    axes[0].set(xlabel="frames a turn", ylabel="F-score at 0.5 % of L (%)",
+                title="Accuracy and coverage (analytic renderer, --poses auto)")
     axes[1].set(xlabel="frames a turn", ylabel="largest forward error (% of L)", title="Largest error")
     axes[1].axhline(1.0, color="k", lw=0.8, ls="--")
     for ax in axes:
