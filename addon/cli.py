@@ -139,13 +139,18 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a tiny workload (2 poses x 24 frames at 10 %%, evaluate 20k/10k) to check the bench works")
 
     im = sub.add_parser("import-scan", help="reconstruct a capture of a real FabScanPi or Horus/Ciclop scanner")
-    im.add_argument("src", metavar="SRC", type=Path, help="capture folder: frames and the scanner's config/calibration")
+    im.add_argument("src", metavar="CAPTURE", type=Path, nargs="+",
+                    help="capture folder: frames and the scanner's config/calibration; several captures of one object "
+                         "(it was moved between them, or each laser scanned in its own pass) are registered with no "
+                         "prior (--registration global), merged and meshed: scan_00/, scan_01/, ... and "
+                         "cloud_pose_NN.ply in the first capture's frame")
     im.add_argument("--from", dest="scanner", required=True, choices=("fabscan", "horus"), help="the scanner that made it")
     im.add_argument("--out", required=True, type=Path, help="result directory: scan_00/scan.json, cloud, mesh, report")
     im.add_argument("--config", type=Path, help="the config/calibration JSON, when it is not in SRC")
     im.add_argument("--preset", default="default", help="preset whose reconstruct settings to use")
     im.add_argument("--truth", type=Path, help="ground-truth mesh to evaluate against (in metres, turntable frame)")
-    im.add_argument("--no-reconstruct", action="store_true", help="only write scan_00/scan.json")
+    im.add_argument("--no-reconstruct", action="store_true", help="only write scan_NN/scan.json")
+    _registration_flags(im, default="global")
     _reconstruct_flags(im)
 
     ex = sub.add_parser("export-scan", help="write a scan directory as a FabScanPi or Horus capture (frames + config)")
@@ -217,12 +222,13 @@ def _reconstruct_flags(p):
     g.add_argument("--csv", type=Path, help="append a row of results to this CSV file")
 
 
-def _registration_flags(p):
+def _registration_flags(p, default: str | None = None):
     g = p.add_argument_group("multi-pose registration")
-    g.add_argument("--registration", choices=_choices("reconstruct", "registration"),
+    g.add_argument("--registration", choices=_choices("reconstruct", "registration"), default=default,
                    help="nominal: start from each pose's recorded nominal rotation; global: FPFH + RANSAC with "
                         "no prior; report2020: the 2020 report's Open3D FPFH + RANSAC + ICP, not validated "
-                        "(default: the preset's reconstruct.registration, nominal unless it says)")
+                        + (f"(default: {default})" if default else
+                           "(default: the preset's reconstruct.registration, nominal unless it says)"))
     g.add_argument("--registration-seed", type=int, default=0, help="RANSAC seed (default 0)")
     g.add_argument("--strict-registration", action="store_true",
                    help="fail (exit 2) when a pose's alignment is ambiguous or failed, instead of leaving it out")
@@ -481,13 +487,17 @@ def run(argv) -> int:
             print(f"Written {args.out / 'renderers.json'}, {args.out / 'renderers.md'}")
             return EXIT_OK
         if args.command == "import-scan":
-            from ..core import fabscan, horus
-            scan = {"fabscan": fabscan, "horus": horus}[args.scanner].import_capture(args.src, args.out, args.config)
+            from ..core.scanner_calibration import import_captures
+            from ..core.validate import check_output_dir
+            check_output_dir(args.out)
+            scans = import_captures(args.src, args.scanner, args.out, args.config)
             if args.no_reconstruct:
-                print(f"scan.json in {scan.root}: {len(scan.frames)} frames, {len(scan.lasers)} laser(s)")
+                for scan in scans:
+                    print(f"scan.json in {scan.root}: {len(scan.frames)} frames, {len(scan.lasers)} laser(s)")
                 return EXIT_OK
             from ..core.pipeline import reconstruct
-            report = reconstruct(args.out, _preset(args), truth_path=args.truth, progress_stream=sys.stderr)
+            report = reconstruct(args.out, _preset(args), truth_path=args.truth, progress_stream=sys.stderr,
+                                 registration=_registration(args))
             if (report.get("laser_consistency") or {}).get("warning"):
                 print(f"turntable-scanner: warning: {report['laser_consistency']['warning']}", file=sys.stderr)
             return _done(report, args.out, args.csv)

@@ -92,8 +92,9 @@ def read_capture(src, scan_dir, config=None) -> Scan:
     if not isinstance(planes_d, list) or len(planes_d) < count:
         raise InputError(f"expected {count} planes (laser.numbers), found "
                          f"{len(planes_d) if isinstance(planes_d, list) else planes_d!r}", cfg_path, "calibration.laser_planes")
+    folders = laser_folders(src)  # a scan made with some of the lasers: their planes only
     planes = {}
-    for i in range(count):
+    for i in [i for i in range(count) if i in folders]:
         where = f"calibration.laser_planes[{i}]"
         planes[i] = plane(get(planes_d[i], "normal", where), get(planes_d[i], "distance", where), cfg_path,
                           f"{where}.normal", f"{where}.distance")
@@ -115,19 +116,24 @@ def read_capture(src, scan_dir, config=None) -> Scan:
     height = get(tt_d, "height", "turntable", None)
     height = None if height is None else positive(height, cfg_path, "turntable.height")
 
-    folders = laser_folders(src)
-    missing = [i for i in range(count) if i not in folders]
-    if missing:
-        raise InputError(f"no frames for laser(s) {missing}: expected folders raw_laser_<l> (or laser_<l>) holding "
-                         f"<scan>_<NNN>.jpg, for laser.numbers = {count} in {cfg_path.name}", src)
-    files = {i: numbered_images(folders[i]) for i in range(count)}
+    unknown = sorted(i for i in folders if i >= count)
+    if unknown:
+        raise InputError(f"frames of laser(s) {unknown} ({', '.join(folders[i].name for i in unknown)}), but "
+                         f"laser.numbers = {count} in {cfg_path.name}: expected raw_laser_0"
+                         f"{'' if count == 1 else ' and/or raw_laser_1'}", src)
+    if not folders:
+        raise InputError(f"no frames: expected folders raw_laser_<l> (or laser_<l>), l < laser.numbers = {count} "
+                         f"in {cfg_path.name}, holding <scan>_<NNN>.jpg (a scan made with one laser has one folder)",
+                         src)
+    files = {i: numbered_images(folders[i]) for i in sorted(folders)}
     n, n_source = _pictures_per_turn(src, data, files, cfg_path)
     for i, f in files.items():
         extra = sorted(j for j in f if j > n)
         if extra:
             raise InputError(f"frame numbers {extra[:5]} exceed the {n} pictures of a turn ({n_source})", folders[i])
 
-    first = files[0][min(files[0])]
+    first = next(iter(files.values()))
+    first = first[min(first)]
     orient = orientation(first, raw, ops, raw_first=True)
     width, height_px = (raw[1], raw[0]) if "transpose" in ops else raw
     camera, lasers, turntable = to_scan_geometry(cal, width, height_px, radius, height)
@@ -136,7 +142,7 @@ def read_capture(src, scan_dir, config=None) -> Scan:
                                        for i, f in files.items()}, [], scan_dir)
     return Scan(camera=camera, lasers=lasers, turntable=turntable, frames=frames, laser_off=[],
                 encoding="srgb", units="m", render={}, truth=None, root=scan_dir, orient=orient,
-                source={"object": src.name, "scanner": "fabscanpi", "capture": str(src.resolve()),
+                source={"object": src.name, "scanner": "fabscanpi", "capture": str(src.resolve()), "lasers": sorted(files),
                         "config": str(cfg_path.resolve()), "pictures_per_turn": n, "pictures_per_turn_from": n_source,
                         "orient_from": "camera.rotate/hflip/vflip" if orient else "frames already turned",
                         "turntable_height_from": "turntable.height" if height is not None else
@@ -150,13 +156,14 @@ def _pictures_per_turn(src, data, files, cfg_path) -> tuple[int, str]:
         res = load_json(settings).get("resolution")
         if isinstance(res, (int, float)) and not isinstance(res, bool) and res > 0:
             return int(steps // res), f"turntable.steps {steps} // resolution {res} in {settings.name}"
-    n = max(files[0])
+    n = max(next(iter(files.values())))
     return n, f"the last frame number, {n} (frames 0..N, N + 1 files for a full turn)"
 
 
-def import_capture(src, out_dir, config=None) -> Scan:
-    """Write out_dir/scan_00/scan.json for a FabScanPi capture; return the Scan."""
-    return write_imported(read_capture(src, Path(out_dir) / "scan_00", config), out_dir)
+def import_capture(src, out_dir, config=None, pose: int = 0) -> Scan:
+    """Write out_dir/scan_NN/scan.json (NN = `pose`: one capture of several) for a FabScanPi capture;
+    return the Scan."""
+    return write_imported(read_capture(src, Path(out_dir) / f"scan_{pose:02d}", config), out_dir)
 
 
 def export_capture(scan: Scan, out_dir, scan_id: str = "scan", quality: int = 95) -> Path:

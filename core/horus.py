@@ -122,14 +122,15 @@ def read_capture(src, scan_dir, config=None) -> Scan:
                                               [(p, j * step) for j, p in sorted(off.items())], scan_dir)
     return Scan(camera=camera, lasers=lasers, turntable=turntable, frames=frames, laser_off=laser_off,
                 encoding="srgb", units="m", render={}, truth=None, root=scan_dir, orient=orient,
-                source={"object": src.name, "scanner": "horus", "capture": str(src.resolve()),
+                source={"object": src.name, "scanner": "horus", "capture": str(src.resolve()), "lasers": sorted(files),
                         "config": str(path.resolve()), "motor_step_deg": float(step), "motor_step_from": step_from,
                         "orient_from": f"{CAL}.camera_rotate/hflip/vflip" if orient else "frames already turned"})
 
 
-def import_capture(src, out_dir, config=None) -> Scan:
-    """Write out_dir/scan_00/scan.json for a Horus capture; return the Scan."""
-    return write_imported(read_capture(src, Path(out_dir) / "scan_00", config), out_dir)
+def import_capture(src, out_dir, config=None, pose: int = 0) -> Scan:
+    """Write out_dir/scan_NN/scan.json (NN = `pose`: one capture of several) for a Horus capture;
+    return the Scan."""
+    return write_imported(read_capture(src, Path(out_dir) / f"scan_{pose:02d}", config), out_dir)
 
 
 def export_capture(scan: Scan, out_dir) -> Path:

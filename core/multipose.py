@@ -182,6 +182,10 @@ def _mesh_and_report(stage_dir, out_dir, pts, nrm, attrs, pose_id, keep, aligns,
     with timer.stage("write"):
         outputs = {"cloud": write_cloud(pts, stage_dir / "cloud.ply", nrm, **attrs).name,
                    "cloud_pcd": write_cloud(pts, stage_dir / "cloud.pcd", nrm, **attrs).name}
+        for k in keep:  # each merged pose's cloud in the first pose's frame, as the per-laser clouds are written
+            sel = pose_id == k
+            outputs[f"cloud_pose_{k:02d}"] = write_cloud(pts[sel], stage_dir / f"cloud_pose_{k:02d}.ply", nrm[sel],
+                                                         **{n: v[sel] for n, v in attrs.items()}).name
     mesh = None
     if until != "cloud":
         with timer.stage("mesh"):

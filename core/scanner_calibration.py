@@ -293,6 +293,31 @@ def rel(path: Path, root: Path) -> str:
         return Path(path).resolve().as_posix()
 
 
+def import_captures(sources, scanner: str, out_dir, config=None) -> list:
+    """Captures of one object (each a pose: the object moved between them, or each laser scanned in
+    its own pass) as out_dir/scan_00/, scan_01/, ... in the order given; `scanner` 'fabscan' or
+    'horus'; `config` one config for all of them (else each capture's own). Refuses an out_dir
+    holding more scan_NN/ than this import writes (an earlier import's extra pose would be merged)."""
+    import importlib
+    from .scan_format import SCAN_JSON
+    reader = importlib.import_module(f".{scanner}", __package__)
+    sources = [Path(s) for s in sources]
+    seen = {}
+    for s in sources:
+        key = s.resolve()
+        if key in seen:
+            raise InputError(f"is given twice (as {seen[key]} and {s}); expected each capture once", s)
+        seen[key] = s
+    out_dir = Path(out_dir)
+    stale = sorted(p.parent.name for p in out_dir.glob(f"scan_*/{SCAN_JSON}")
+                   if not re.fullmatch(r"scan_\d+", p.parent.name) or int(p.parent.name[5:]) >= len(sources))
+    if stale:
+        raise InputError(f"already holds {', '.join(stale)} from an earlier run, which would be merged with these "
+                         f"{len(sources)} capture(s); expected an empty directory or one with at most "
+                         f"{len(sources)} scan_NN/", out_dir, "--out")
+    return [reader.import_capture(s, out_dir, config, pose=k) for k, s in enumerate(sources)]
+
+
 def write_imported(scan: Scan, out_dir) -> Scan:
     """scan.json for an imported capture in out_dir/scan_00/ (the frames stay where they are)."""
     save_scan(scan, scan.root)
