@@ -65,6 +65,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "capture.poses")
     s.add_argument("--pose-seed", type=int, default=0, help="seed of the poses' random in-plane turns (default 0)")
     _registration_flags(s)
+    _self_calibration_flag(s)
     s.add_argument("--heatmap", action="store_true",
                    help="also render heatmap.png (Blender, Eevee) of the result beside its ground truth, "
                         "with the colour scale, and put it in report.html")
@@ -78,6 +79,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--until", choices=("cloud", "mesh"), default="mesh",
                    help="stop after the point cloud (frames to clouds only), or go on to the mesh (default)")
     _registration_flags(r)
+    _self_calibration_flag(r)
     _reconstruct_flags(r)
 
     m = sub.add_parser("mesh", help="mesh a point cloud (PLY/PCD with normals) and evaluate it")
@@ -151,6 +153,7 @@ def build_parser() -> argparse.ArgumentParser:
     im.add_argument("--truth", type=Path, help="ground-truth mesh to evaluate against (in metres, turntable frame)")
     im.add_argument("--no-reconstruct", action="store_true", help="only write scan_NN/scan.json")
     _registration_flags(im, default="global")
+    _self_calibration_flag(im)
     _reconstruct_flags(im)
 
     ex = sub.add_parser("export-scan", help="write a scan directory as a FabScanPi or Horus capture (frames + config)")
@@ -234,6 +237,13 @@ def _registration_flags(p, default: str | None = None):
                    help="fail (exit 2) when a pose's alignment is ambiguous or failed, instead of leaving it out")
 
 
+def _self_calibration_flag(p):
+    p.add_argument("--no-self-calibration", action="store_true", default=None,
+                   help="keep the laser planes as calibrated: no two-laser self-calibration (which, when both lasers "
+                        "of a pass see the surface, corrects their planes where that clearly closes the gap between "
+                        "their surfaces; preset key reconstruct.self_calibration)")
+
+
 def _registration(args) -> dict:
     opts = {"strict": args.strict_registration, "seed": args.registration_seed}
     return {**opts, "mode": args.registration} if args.registration else opts
@@ -254,6 +264,7 @@ def _preset(args):
         "reconstruct.pixel_skip": getattr(args, "pixel_skip", None),
         "reconstruct.image_skip": getattr(args, "image_skip", None),
         "reconstruct.mesher": getattr(args, "mesher", None),
+        "reconstruct.self_calibration": False if getattr(args, "no_self_calibration", None) else None,
     })
 
 
@@ -297,6 +308,9 @@ def _done(report: dict, out: Path, csv_path) -> int:
     for problem in (report.get("checks") or {}).get("frames", [])[:20]:
         print(f"turntable-scanner: warning: {problem['file']} (frame {problem['frame']}): {problem['problem']}: "
               f"found {problem['found']}; expected {problem['expected']}", file=sys.stderr)
+    for sc in report.get("self_calibration") or []:
+        if sc.get("warning"):
+            print(f"turntable-scanner: warning: {sc['scan']}: {sc['warning']}", file=sys.stderr)
     for reason in reasons:
         print(f"turntable-scanner: flagged: {reason}", file=sys.stderr)
     return EXIT_FLAGGED if reasons else EXIT_OK

@@ -261,3 +261,18 @@ def across_stripes(points: np.ndarray, groups: np.ndarray, normals: np.ndarray, 
            + (3 * t**2 - 2 * t**3) * points[j][seg] + (t**3 - t**2) * tb[seg])
     nn = (1 - t) * na[seg] + t * nb[seg]
     return out, nn / np.maximum(np.linalg.norm(nn, axis=1, keepdims=True), 1e-300)
+
+
+def surface_gap(points: np.ndarray, others: np.ndarray, other_normals: np.ndarray, reach: float) -> dict:
+    """How far `points` lie from the surface of the cloud `others` (oriented normals), where they
+    overlap: for each point with one of `others` within `reach`, the distance to that nearest
+    point's tangent plane. Median and 95th percentile, and the fraction of points that overlap."""
+    if len(points) == 0 or len(others) == 0:
+        return {"overlap": 0.0, "pairs": 0, "gap_median": None, "gap_p95": None}
+    d, j = cKDTree(others).query(points, distance_upper_bound=reach, workers=-1)
+    ok = np.isfinite(d)
+    if not ok.any():
+        return {"overlap": 0.0, "pairs": 0, "gap_median": None, "gap_p95": None}
+    gap = np.abs(np.einsum("ij,ij->i", points[ok] - others[j[ok]], other_normals[j[ok]]))
+    return {"overlap": float(ok.mean()), "pairs": int(ok.sum()), "gap_median": float(np.median(gap)),
+            "gap_p95": float(np.percentile(gap, 95))}

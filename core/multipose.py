@@ -91,11 +91,13 @@ def reconstruct_poses(scan_dirs, preset: dict, out_dir, truth_path=None, progres
             c, n_counts = pl.clean_cloud(raw, settings, scale, link)
         with part.stage("normals"):
             nrm = pl.cloud_normals(c, settings, scale)
+        with part.stage("lasers"):  # each pass's two lasers brought together before the poses are
+            c, nrm, selfcal = pl.self_calibrate(c, nrm, scan, settings, scale)
         along = cloudmod.mean_spacing(c.points)
         gap = pl.LocalGap(scan, along, pl.frame_step_rad(scan, skip), pl.fill_spacing(c.points, along, settings))
         with part.stage("filter"):
             support = pl.stripe_support(c.points, c.frame, c.cut, nrm, gap.along, link, settings)
-        return c, nrm, gap, support, {"detected": builders[k].points_detected, **n_counts}, part
+        return c, nrm, gap, support, {"detected": builders[k].points_detected, **n_counts}, part, selfcal
 
     from concurrent.futures import ThreadPoolExecutor
     with ThreadPoolExecutor(max_workers=1) as post:
@@ -113,7 +115,9 @@ def reconstruct_poses(scan_dirs, preset: dict, out_dir, truth_path=None, progres
         with timer.stage("wait"):
             results = [f.result() for f in cleaned]
     clouds, normals, gaps, counts, supports = [], [], [], [], []
-    for c, nrm, gap, support, n_counts, part in results:  # stage times summed over the poses' threads
+    selfcal = [{"scan": d.name, **r[-1]} for d, r in zip(scan_dirs, results) if r[-1]]
+    extra = {**({"self_calibration": selfcal} if selfcal else {}), **(extra or {})}
+    for c, nrm, gap, support, n_counts, part, _ in results:  # stage times summed over the poses' threads
         for name, seconds in part.seconds.items():
             timer.add(name, seconds)
         clouds.append(c)
@@ -141,6 +145,14 @@ def reconstruct_poses(scan_dirs, preset: dict, out_dir, truth_path=None, progres
             entry.update(reg.pose_errors(a.transform, np.asarray(t_src, float), np.asarray(t_ref, float),
                                          c.points.mean(0), L, a.symmetry))
         poses.append(entry)
+    mm = pl.MM_PER_UNIT.get(scans[0].units)
+    ref_pts = reg.apply(aligns[0].transform, clouds[0].points)
+    ref_nrm = normals[0] @ aligns[0].transform[:3, :3].T
+    for k, entry in enumerate(poses[1:], 1):  # how well each pose's cloud lies on the first pose's, where they overlap
+        g = cloudmod.surface_gap(reg.apply(aligns[k].transform, clouds[k].points), ref_pts, ref_nrm,
+                                 2.0 * gaps[0].along + 2.0 * float(np.median(gaps[0](ref_pts[::max(1, len(ref_pts) // 2000)]))))
+        entry["gap_to_first"] = {**g, **{f"{n}_mm": (g[n] * mm if mm and g[n] is not None else None)
+                                         for n in ("gap_median", "gap_p95")}}
     excluded = [p["scan"] for p in poses if p["status"] in ("ambiguous", "failed")]
     registration_report = {"mode": opts["mode"], "seed": int(opts["seed"]), "strict": bool(opts["strict"]),
                            "poses": poses, "pose_graph": graph, "merged": [p["scan"] for p in poses if p["scan"] not in excluded],

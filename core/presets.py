@@ -72,6 +72,7 @@ SCHEMA = {
         "poisson_depth": (int, 4, 12),
         "poisson_trim": (float, 0.5, 50.0),
         "delaunay_alpha": (float, 0.0, 1e9),
+        "self_calibration": (bool,),  # two lasers: correct their planes from the gap between their surfaces (default true)
         "registration": (str, ("nominal", "global", "report2020")),  # multi-pose: from the recorded nominal poses, or no prior (report2020: the report's Open3D recipe)
     },
 }

@@ -141,10 +141,16 @@ def render_html(report: dict, figures: list[tuple[str, str]]) -> str:
             parts.append(f"<p style='color:#cc3311'><b>Left out of the merge:</b> {html.escape(', '.join(reg['excluded']))}"
                          " (ambiguous or failed alignment)</p>")
         head = ("pose", "status", "method", "fitness", "RMSE % of L", "rotation error deg", "translation error % of L",
-                "note")
+                "median gap to the first pose's cloud (mm; overlap %)", "note")
+
+        def gap(p):
+            g = p.get("gap_to_first") or {}
+            if g.get("gap_median_mm") is None:
+                return "-"
+            return f"{g['gap_median_mm']:.3f} ({100 * g['overlap']:.0f} %)"
         body = "".join("<tr>" + "".join(f"<td>{html.escape(str(_fmt(c)))}</td>" for c in (
             p["scan"], p["status"], p.get("method"), p.get("fitness"), p.get("rmse_pct_L"), p.get("rotation_error_deg", "-"),
-            p.get("translation_error_pct_L", "-"), p.get("message", ""))) + "</tr>" for p in reg["poses"])
+            p.get("translation_error_pct_L", "-"), gap(p), p.get("message", ""))) + "</tr>" for p in reg["poses"])
         parts.append("<table><tr>" + "".join(f"<th>{h}</th>" for h in head) + f"</tr>{body}</table>")
     else:
         parts.append("<p>No ground truth given: accuracy not measured.</p>")
@@ -165,6 +171,23 @@ def render_html(report: dict, figures: list[tuple[str, str]]) -> str:
                              ("95th percentile surface gap (mm)", _fmt(lc["gap_p95_mm"])),
                              ("point spacing along a stripe (mm)", _fmt(lc["spacing_mm"])),
                              ("median gap / spacing", _fmt(lc["gap_to_spacing"]))]))
+    for sc in report.get("self_calibration") or []:
+        parts.append(f"<h2>Two-laser self-calibration ({html.escape(str(sc['scan']))})</h2>")
+        colour = "#cc3311" if sc.get("warning") else "#000"
+        parts.append(f"<p style='color:{colour}'>{html.escape(sc['reason'])}"
+                     + (f"<br><b>Warning:</b> {html.escape(sc['warning'])}" if sc.get("warning") else "") + "</p>")
+        if sc.get("planes"):
+            rows = [("median gap between the lasers' surfaces before / after (mm)",
+                     f"{_fmt(sc['gap_median_before_mm'])} / {_fmt(sc['gap_median_after_mm'])}")]
+            for p in sc["planes"]:
+                b, a = p["before"], p["after"]
+                rows.append((f"laser {p['laser']}: correction", f"tilt {p['tilt_deg']:.4f} deg, shift "
+                             f"{_fmt(p['shift_mm'])} mm"))
+                rows.append((f"laser {p['laser']}: plane before (point; normal, {sc['units']})",
+                             f"{', '.join(f'{x:.6g}' for x in b['point'])}; {', '.join(f'{x:.6f}' for x in b['normal'])}"))
+                rows.append((f"laser {p['laser']}: plane after", f"{', '.join(f'{x:.6g}' for x in a['point'])}; "
+                             f"{', '.join(f'{x:.6f}' for x in a['normal'])}"))
+            parts.append(_table(rows))
     parts.append("<h2>Points</h2>" + _table(report["points"].items()))
     parts.append("<h2>Stage timings (s)</h2>" + _table(report["timings_s"].items()))
     parts.append("<h2>Scans</h2>" + _table((s["dir"], f"{s['frames']} frames, {s['image'][0]}x{s['image'][1]}, "

@@ -46,11 +46,11 @@ from .triangulate import pixel_rays, project, to_object_frame
 MM_PER_UNIT = {"m": 1000.0, "cm": 10.0, "mm": 1.0}
 MIN_POINTS = 500  # per laser: fewer, and there is no self-calibration
 MAX_POINTS = 20_000  # per laser, a fixed sample, for speed
-NEIGHBOURS = 6  # the other laser's surface at a point: the mean of this many nearest points
+NEIGHBOURS = 3  # the other laser's surface at a point: the mean of this many nearest points
 APPLY_RATIO = 0.75  # applied when the median gap after is at most this fraction of the gap before
 WARN_TILT_DEG, WARN_SHIFT_MM = 0.2, 0.5  # a larger correction: the calibration is wrong, recalibrate
 MAX_TILT_DEG, MAX_SHIFT_MM = 3.0, 5.0  # a larger estimate is not trusted (not applied)
-OUTER_ITERATIONS = 4  # correspondences recomputed with the corrected clouds
+OUTER_ITERATIONS = 10  # correspondences recomputed with the corrected clouds
 PRIOR = 1e-3  # the pull towards no correction (estimate)
 
 
@@ -153,6 +153,22 @@ def plane_change(before: Laser, after: Laser, reference: np.ndarray) -> tuple[fl
     return tilt, float(t)
 
 
+def perturbed_plane(laser: Laser, tilt_deg: float, shift: float, reference: np.ndarray, axis=None) -> Laser:
+    """The laser's plane tilted by tilt_deg about an in-plane axis through the reference point
+    (projected on the plane; default axis: half way between the horizontal in-plane direction and
+    the vertical, so the sheet both leaves the vertical and turns about it), then shifted along its
+    new normal by `shift`: a calibration error of known size (tests, tools/self_calibration_table.py)."""
+    from .triangulate import rotation_about_axis
+    n0 = np.asarray(laser.normal, float) / np.linalg.norm(laser.normal)
+    if axis is None:
+        horizontal = np.cross(n0, [0.0, 0.0, 1.0])
+        axis = horizontal / np.linalg.norm(horizontal) + np.array([0.0, 0.0, 1.0])
+    axis = np.asarray(axis, float) - (np.asarray(axis, float) @ n0) * n0
+    n = rotation_about_axis(tilt_deg, axis / np.linalg.norm(axis)) @ n0
+    q = reference - ((reference - laser.point) @ n0) * n0
+    return Laser(laser.id, q + shift * n, n, laser.color, laser.wavelength_nm)
+
+
 def _sample(n: int, cap: int, seed: int) -> np.ndarray:
     if n <= cap:
         return np.arange(n)
@@ -188,14 +204,17 @@ def estimate(points: np.ndarray, normals: np.ndarray, laser_id: np.ndarray, angl
         return [r.points(*m.plane(p[3 * k:3 * k + 3])) for k, (r, m) in enumerate(zip(rays, models))]
 
     def pairs(cl):
-        """(k: the cloud the residual point is in, its index, the other cloud's neighbours, normal)"""
+        """(k: the cloud the residual point is in, its index, the other cloud's neighbours, normal):
+        each laser's surface normals from its own points (the two surfaces apart, a normal from both
+        would lean across the gap)."""
+        own = [cloudmod.oriented_normals(c, r.origin_obj, k=16, radius=1.5 * spacing) for c, r in zip(cl, rays)]
         out = []
         for k in (0, 1):
             other = cl[1 - k]
             d, j = cKDTree(other).query(cl[k], k=NEIGHBOURS, distance_upper_bound=reach, workers=-1)
             full = np.isfinite(d).all(axis=1)
             nbr = j[full]
-            n = normals[sel[1 - k]][nbr].mean(axis=1)
+            n = own[1 - k][nbr].mean(axis=1)
             n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
             out.append((k, np.flatnonzero(full), nbr, n))
         return out

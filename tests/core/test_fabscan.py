@@ -103,10 +103,28 @@ def test_bad_config_names_the_file_and_the_field(capture, tmp_path, edit, field)
         assert exc.value.path.endswith(".jpg") and "raw frames of 640x" in str(exc.value)
 
 
-def test_missing_laser_folder_and_config_are_named(capture, tmp_path):
-    bad = _broken(capture, tmp_path, lambda c, d: shutil.rmtree(d / "20240101-120000" / "raw_laser_1"))
-    with pytest.raises(InputError, match=r"no frames for laser\(s\) \[1\]"):
-        fabscan.import_capture(bad, tmp_path / "out")
+def test_a_capture_with_some_of_the_lasers_is_a_scan_with_those(capture, tmp_path):
+    """raw_laser_1/ alone is a scan made with laser 1 only (FabScanPi scans each laser in its own
+    pass when asked): its plane only, even when the other laser is not calibrated."""
+    def laser_1_only(c, d):
+        shutil.rmtree(d / "20240101-120000" / "raw_laser_0")
+        c["calibration"]["laser_planes"][0].update(normal=[0, 0, 0])
+    one = _broken(capture, tmp_path, laser_1_only)
+    scan = fabscan.import_capture(one, tmp_path / "out", pose=1)
+    assert scan.root == tmp_path / "out" / "scan_01" and (scan.root / "scan.json").exists()
+    assert [la.id for la in scan.lasers] == [1] and {f.laser_id for f in scan.frames} == {1}
+    assert scan.source["lasers"] == [1] and len(scan.frames) == 5
+    shutil.copytree(one / "20240101-120000" / "raw_laser_1", one / "20240101-120000" / "raw_laser_2")
+    with pytest.raises(InputError, match=r"frames of laser\(s\) \[2\] \(raw_laser_2\), but laser.numbers = 2"):
+        fabscan.import_capture(one, tmp_path / "out2")
+    for d in ("raw_laser_1", "raw_laser_2"):
+        shutil.rmtree(one / "20240101-120000" / d)
+    with pytest.raises(InputError, match=r"no frames: expected folders raw_laser_<l>"):
+        fabscan.import_capture(one, tmp_path / "out3")
+
+
+def test_missing_config_is_named(capture, tmp_path):
+    bad = _broken(capture, tmp_path, lambda c, d: None)
     (bad / "default.config.json").unlink()
     with pytest.raises(InputError, match="/etc/fabscanpi/default.config.json"):
         fabscan.import_capture(bad, tmp_path / "out")

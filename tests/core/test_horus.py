@@ -97,3 +97,18 @@ def test_laser_off_frames_are_matched_to_both_lasers_by_step(capture, tmp_path):
     for f in scan.frames:  # no_laser/NNNN.png are copies of laser_left/NNNN.png: each step finds its own
         left = next(g for g in scan.frames if g.laser_id == 0 and g.angle_deg == f.angle_deg)
         np.testing.assert_array_equal(b.background(f).pixels, b.load(left).pixels)
+
+
+def test_a_capture_with_one_laser_is_a_scan_with_that_laser(capture, tmp_path):
+    """laser_right/ alone: a scan made with laser 1 only; the left laser's plane is not needed."""
+    def no_left(s):
+        s["calibration_settings"]["normal_left"].update(value=[0.0, 0.0, 0.0])
+    one = _broken(capture, tmp_path, no_left)
+    shutil.rmtree(one / "laser_left")
+    scan = horus.import_capture(one, tmp_path / "out", pose=2)
+    assert scan.root == tmp_path / "out" / "scan_02"
+    assert [la.id for la in scan.lasers] == [1] and {f.laser_id for f in scan.frames} == {1}
+    assert scan.source["lasers"] == [1]
+    shutil.rmtree(one / "laser_right")
+    with pytest.raises(InputError, match="no laser frames: expected folders laser_left/ and/or laser_right/"):
+        horus.import_capture(one, tmp_path / "out2")
