@@ -92,7 +92,8 @@ def reconstruct_poses(scan_dirs, preset: dict, out_dir, truth_path=None, progres
         with part.stage("normals"):
             nrm = pl.cloud_normals(c, settings, scale)
         with part.stage("lasers"):  # each pass's two lasers brought together before the poses are
-            c, nrm, selfcal = pl.self_calibrate(c, nrm, scan, settings, scale)
+            c, nrm, selfcal, recleaned = pl.self_calibrate(c, nrm, scan, settings, scale, raw, link)
+            n_counts = recleaned or n_counts
         along = cloudmod.mean_spacing(c.points)
         gap = pl.LocalGap(scan, along, pl.frame_step_rad(scan, skip), pl.fill_spacing(c.points, along, settings))
         with part.stage("filter"):

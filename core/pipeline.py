@@ -327,38 +327,48 @@ def laser_consistency(c: Cloud, normals: np.ndarray, units: str = "m") -> dict |
     return out
 
 
-def self_calibrate(c: Cloud, normals: np.ndarray, scan: Scan, settings: dict, scale: float):
-    """Two-laser self-calibration of one pass (core.self_calibration): (cloud, normals, report
-    section); the cloud re-triangulated with the corrected laser planes when the correction clearly
-    reduces the median gap between the two lasers' surfaces (laser_consistency) and stays small.
-    Section None with fewer than two lasers; `reconstruct.self_calibration` false turns it off."""
+def self_calibrate(c: Cloud, normals: np.ndarray, scan: Scan, settings: dict, scale: float, raw: Cloud,
+                   link: float | None = None):
+    """Two-laser self-calibration of one pass (core.self_calibration), estimated on the cleaned
+    cloud `c`: (cloud, normals, report section, filter counts or None). When the correction clearly
+    reduces the median gap between the two lasers' surfaces (laser_consistency) and stays small,
+    the raw cloud is re-triangulated with the corrected planes and cleaned again (the filters saw
+    two offset surfaces the first time). Section None with fewer than two lasers;
+    `reconstruct.self_calibration` false turns it off."""
     from . import self_calibration as sc
     if len(np.unique(c.laser_id)) < 2:
-        return c, normals, None
+        return c, normals, None, None
     if not settings.get("self_calibration", True):
-        return c, normals, {"applied": False, "reason": "off (reconstruct.self_calibration false, --no-self-calibration)"}
+        return c, normals, {"applied": False, "reason": "off (reconstruct.self_calibration false, --no-self-calibration)"}, None
     angle = {f.index: f.angle_deg for f in scan.frames}
     angles = np.array([angle[int(i)] for i in c.frame], float)
     est = sc.estimate(c.points, normals, c.laser_id, angles, scan, scale, trusted=~c.cut)
     if est.note:
-        return c, normals, {"applied": False, "reason": f"no estimate: {est.note}"}
+        return c, normals, {"applied": False, "reason": f"no estimate: {est.note}"}, None
     before = laser_consistency(c, normals, scan.units)
-    fixed = Cloud(sc.retriangulate(c.points, c.laser_id, angles, scan, est.lasers()), c.viewpoints, c.confidence,
-                  c.laser_id, c.frame, c.row, c.cut)
+    mm = MM_PER_UNIT.get(scan.units)
+    common = {"units": scan.units, "gap_median_before": before["gap_median"], "gap_median_before_mm": before["gap_median_mm"],
+              "fit_pairs": est.pairs, "fit_gap_median_before": est.cost_before, "fit_gap_median_after": est.cost_after,
+              "planes": [p.as_dict(scan.units) for p in est.planes],
+              "limits": {"apply_ratio": sc.APPLY_RATIO, "warn_tilt_deg": sc.WARN_TILT_DEG, "warn_shift_mm": sc.WARN_SHIFT_MM,
+                         "max_tilt_deg": sc.MAX_TILT_DEG, "max_shift_mm": sc.MAX_SHIFT_MM},
+              **({} if mm else {"note": f"units '{scan.units}': mm limits read as 1/1000 of a unit"})}
+    if not est.cost_after <= sc.APPLY_RATIO * est.cost_before:  # the fit itself does not close the gap: not re-measured
+        return c, normals, {
+            "applied": False, "warning": None,
+            "reason": (f"not applied: the fit's median gap goes from {est.cost_before * (mm or 1):.4g} to "
+                       f"{est.cost_after * (mm or 1):.4g} {'mm' if mm else scan.units}, not below {sc.APPLY_RATIO:g} x "
+                       "(the planes already agree)"), **common}, None
+    raw_angles = np.array([angle[int(i)] for i in raw.frame], float)
+    fixed = Cloud(sc.retriangulate(raw.points, raw.laser_id, raw_angles, scan, est.lasers()), raw.viewpoints,
+                  raw.confidence, raw.laser_id, raw.frame, raw.row, raw.cut)
+    fixed, counts = clean_cloud(fixed, settings, scale, link)
     fixed_normals = cloud_normals(fixed, settings, scale)
     after = laser_consistency(fixed, fixed_normals, scan.units)
     apply, why, warning = sc.judge(est, before["gap_median"], after["gap_median"], scan.units)
-    mm = MM_PER_UNIT.get(scan.units)
-    section = {"applied": apply, "reason": why, "warning": warning, "units": scan.units,
-               "gap_median_before": before["gap_median"], "gap_median_after": after["gap_median"],
-               "gap_median_before_mm": before["gap_median_mm"], "gap_median_after_mm": after["gap_median_mm"],
-               "fit_pairs": est.pairs, "fit_gap_median_before": est.cost_before, "fit_gap_median_after": est.cost_after,
-               "planes": [p.as_dict(scan.units) for p in est.planes],
-               "limits": {"apply_ratio": sc.APPLY_RATIO, "warn_tilt_deg": sc.WARN_TILT_DEG, "warn_shift_mm": sc.WARN_SHIFT_MM,
-                          "max_tilt_deg": sc.MAX_TILT_DEG, "max_shift_mm": sc.MAX_SHIFT_MM}}
-    if mm is None:
-        section["note"] = f"units '{scan.units}': mm limits read as 1/1000 of a unit"
-    return (fixed, fixed_normals, section) if apply else (c, normals, section)
+    section = {"applied": apply, "reason": why, "warning": warning, **common, "gap_median_after": after["gap_median"],
+               "gap_median_after_mm": after["gap_median_mm"]}
+    return (fixed, fixed_normals, section, counts) if apply else (c, normals, section, None)
 
 
 def clean_cloud(c: Cloud, settings: dict, scale: float, link: float | None = None) -> tuple[Cloud, dict]:
@@ -449,7 +459,9 @@ def reconstruct(source, preset: dict, out_dir=None, truth_path=None, progress_st
     with timer.stage("normals"):
         normals = cloud_normals(cloud, settings, scale)
     with timer.stage("lasers"):
-        cloud, normals, selfcal = self_calibrate(cloud, normals, scan, settings, scale)
+        cloud, normals, selfcal, recleaned = self_calibrate(cloud, normals, scan, settings, scale, raw, link)
+        if recleaned:
+            counts = {"detected": counts["detected"], **recleaned}
         consistency = laser_consistency(cloud, normals, scan.units)
     extra = {**({"laser_consistency": consistency} if consistency else {}),
              **({"self_calibration": [{"scan": scan_dir.name, **selfcal}]} if selfcal else {}), **(extra or {})}

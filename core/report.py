@@ -178,7 +178,7 @@ def render_html(report: dict, figures: list[tuple[str, str]]) -> str:
                      + (f"<br><b>Warning:</b> {html.escape(sc['warning'])}" if sc.get("warning") else "") + "</p>")
         if sc.get("planes"):
             rows = [("median gap between the lasers' surfaces before / after (mm)",
-                     f"{_fmt(sc['gap_median_before_mm'])} / {_fmt(sc['gap_median_after_mm'])}")]
+                     f"{_fmt(sc.get('gap_median_before_mm'))} / {_fmt(sc.get('gap_median_after_mm', '-'))}")]
             for p in sc["planes"]:
                 b, a = p["before"], p["after"]
                 rows.append((f"laser {p['laser']}: correction", f"tilt {p['tilt_deg']:.4f} deg, shift "

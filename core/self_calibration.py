@@ -289,3 +289,15 @@ def retriangulate(points: np.ndarray, laser_id: np.ndarray, angle_deg: np.ndarra
             u, v = stripe_pixels(points[s], angle_deg[s], scan)
             out[s] = Rays(u, v, angle_deg[s], scan).points(laser.point, laser.normal)
     return out
+
+
+def blob(radius: float = 0.08, resolution: int = 40):
+    """A smooth, asymmetric, convex-ish test object (no surface of revolution, no flat faces: every
+    plane parameter shows in the gap): a sphere whose radius varies with direction."""
+    import open3d as o3d
+    from .mesh_io import TriMesh
+    m = TriMesh.from_open3d(o3d.geometry.TriangleMesh.create_sphere(radius=1.0, resolution=resolution))
+    d = m.vertices / np.linalg.norm(m.vertices, axis=1, keepdims=True)
+    x, y, z = d.T
+    r = radius * (1.0 + 0.18 * x * y + 0.12 * z * x + 0.1 * (x ** 2 - 0.6 * z ** 2) + 0.08 * y ** 3)
+    return TriMesh(d * r[:, None], m.faces)

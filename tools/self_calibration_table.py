@@ -1,12 +1,13 @@
 """Measure the two-laser self-calibration (README: Two-laser self-calibration).
 
-A two-laser analytic scan of an object (`steps`: the tests' asymmetric block of boxes, or a mesh
-file scaled to --height metres) is reconstructed three times: as rendered; with laser 1's plane in
+A two-laser analytic scan of an object (`blob`: the tests' smooth asymmetric blob,
+core.self_calibration.blob; `steps`: an asymmetric block of boxes; or a mesh file scaled to
+--height metres) is reconstructed three times: as rendered; with laser 1's plane in
 scan.json tilted by --tilt degrees and shifted by --shift-mm (self-calibration on); the same with
 it off. Prints a markdown table: each laser's plane against the rendered one after reconstruction,
 the median gap between the two lasers' surfaces, accuracy, and the time of the `lasers` stage.
 
-    PYTHONPATH=... python tools/self_calibration_table.py --out /tmp/selfcal [--object steps|FILE[@+Y]]
+    PYTHONPATH=... python tools/self_calibration_table.py --out /tmp/selfcal [--object blob|steps|FILE[@+Y]]
         [--frames 60] [--resolution 30] [--tilt 0.5] [--shift-mm 1.0]
 """
 
@@ -36,8 +37,11 @@ def steps():
 
 def load(spec: str, height: float):
     from turntable_scanner.core.mesh_io import TriMesh, read_mesh
+    from turntable_scanner.core.self_calibration import blob
     if spec == "steps":
         return steps()
+    if spec == "blob":
+        return blob()
     path, _, up = spec.partition("@")
     m = read_mesh(path)
     v = m.vertices
@@ -56,7 +60,7 @@ def main(argv=None) -> int:
     from turntable_scanner.core.simulate import simulate_scan
     p = argparse.ArgumentParser()
     p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--object", default="steps")
+    p.add_argument("--object", default="blob")
     p.add_argument("--height", type=float, default=0.1, help="height in metres a mesh file is scaled to")
     p.add_argument("--frames", type=int, default=60)
     p.add_argument("--resolution", type=int, default=30)
