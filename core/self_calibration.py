@@ -45,8 +45,9 @@ from .triangulate import pixel_rays, project, to_object_frame
 
 MM_PER_UNIT = {"m": 1000.0, "cm": 10.0, "mm": 1.0}
 MIN_POINTS = 500  # per laser: fewer, and there is no self-calibration
-MAX_POINTS = 20_000  # per laser, a fixed sample, for speed
-NEIGHBOURS = 3  # the other laser's surface at a point: the mean of this many nearest points
+MAX_POINTS = 10_000  # per laser, a fixed sample, for speed
+NEIGHBOURS = 16  # the other laser's surface at a point: a quadratic fitted to this many points (pairs)
+MAX_WEIGHT_NORM = 1.0  # a fit whose value amplifies the points' noise more than this (extrapolation) is left out
 APPLY_RATIO = 0.75  # applied when the median gap after is at most this fraction of the gap before
 WARN_TILT_DEG, WARN_SHIFT_MM = 0.2, 0.5  # a larger correction: the calibration is wrong, recalibrate
 MAX_TILT_DEG, MAX_SHIFT_MM = 3.0, 5.0  # a larger estimate is not trusted (not applied)
@@ -203,35 +204,73 @@ def estimate(points: np.ndarray, normals: np.ndarray, laser_id: np.ndarray, angl
     def clouds(p):
         return [r.points(*m.plane(p[3 * k:3 * k + 3])) for k, (r, m) in enumerate(zip(rays, models))]
 
+    axis = np.asarray(scan.turntable.axis, float) / np.linalg.norm(scan.turntable.axis)
+    along_axis = 1.0  # set below: how much the search stretches distances along the axis
+
+    def stretched(x):
+        return x + (along_axis - 1.0) * np.outer(x @ axis, axis)
+
     def pairs(cl):
-        """(k: the cloud the residual point is in, its index, the other cloud's neighbours, normal):
-        each laser's surface normals from its own points (the two surfaces apart, a normal from both
-        would lean across the gap)."""
+        """(k: the cloud the residual point is in, its index, the other cloud's neighbours, their
+        weights, normal). The other laser's surface at a point is a quadratic fitted to its
+        NEIGHBOURS nearest points, searched with distances along the axis stretched so they come
+        from several stripes (each stripe runs about along the axis; nearest neighbours alone lie
+        on one); the fit's value at the point is a weighted mean of the neighbours (weights from the
+        fit's pseudo-inverse, summing to 1), so the residual stays linear in the points. A tangent
+        plane alone errs by the curvature x (distance to the next stripe)^2 / 2: 0.1 mm at 4 mm
+        from a stripe on a 80 mm radius. Each laser's normals come from its own points (the two
+        surfaces apart, a normal from both would lean across the gap)."""
         own = [cloudmod.oriented_normals(c, r.origin_obj, k=16, radius=1.5 * spacing) for c, r in zip(cl, rays)]
         out = []
         for k in (0, 1):
             other = cl[1 - k]
-            d, j = cKDTree(other).query(cl[k], k=NEIGHBOURS, distance_upper_bound=reach, workers=-1)
+            d, j = cKDTree(stretched(other)).query(stretched(cl[k]), k=NEIGHBOURS, distance_upper_bound=reach * along_axis,
+                                                   workers=-1)
             full = np.isfinite(d).all(axis=1)
-            nbr = j[full]
+            idx, nbr = np.flatnonzero(full), j[full]
             n = own[1 - k][nbr].mean(axis=1)
             n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-            out.append((k, np.flatnonzero(full), nbr, n))
+            w, good = quadratic_weights(other[nbr] - cl[k][idx][:, None, :], n, reach)
+            out.append((k, idx[good], nbr[good], w[good], n[good]))
         return out
 
     def gaps(p, links):
         cl = clouds(p)
-        return np.concatenate([np.einsum("ij,ij->i", cl[k][i] - cl[1 - k][nbr].mean(axis=1), n)
-                               for k, i, nbr, n in links])
+        return np.concatenate([np.einsum("ij,ij->i", cl[k][i] - (w[:, None, :] @ cl[1 - k][nbr])[:, 0, :], n)
+                               for k, i, nbr, w, n in links])
 
     def residuals(p, links, weight):
         # and a weak pull towards no correction, which holds what the gap cannot see (a symmetric
         # object's free directions) and shrinks the observable parameters by well under 1 %
         return np.concatenate([gaps(p, links), weight * p / x_scale])
 
+    def jacobian(p, links, weight):
+        """d residuals / d p: each point moves along its ray with its own laser's three parameters
+        (derivatives of the ray parameter by forward differences, a cheap ray-plane step each)."""
+        cl = clouds(p)
+        deriv = []  # per laser: (points, 3 params, 3 coordinates)
+        for k, (r, m) in enumerate(zip(rays, models)):
+            q = p[3 * k:3 * k + 3]
+            cols = []
+            for j in range(3):
+                h = np.zeros(3)
+                h[j] = 1e-6 * x_scale[3 * k + j]
+                cols.append((r.points(*m.plane(q + h)) - cl[k]) / h[j])
+            deriv.append(np.stack(cols, axis=1))
+        rows = []
+        for k, i, nbr, w, n in links:
+            jac = np.zeros((len(i), 6))
+            jac[:, 3 * k:3 * k + 3] = (deriv[k][i] @ n[:, :, None])[..., 0]
+            mixed = (w[:, None, :] @ deriv[1 - k][nbr].reshape(len(i), w.shape[1], 9))[:, 0, :].reshape(len(i), 3, 3)
+            jac[:, 3 * (1 - k):3 * (1 - k) + 3] = -(mixed @ n[:, :, None])[..., 0]
+            rows.append(jac)
+        return np.concatenate([*rows, np.diag(weight / x_scale)])
+
+    along = min(cloudmod.mean_spacing(points[s]) for s in sel)
+    along_axis = max(1.0, spacing / max(along, 1e-12))
     p = np.zeros(6)
     links = pairs(clouds(p))
-    n_pairs = sum(len(i) for _, i, _, _ in links)
+    n_pairs = sum(len(i) for _, i, _, _, _ in links)
     if n_pairs < MIN_POINTS:
         return Estimate(note=f"the two lasers' clouds overlap at only {n_pairs} points (at least {MIN_POINTS})")
     before = float(np.median(np.abs(gaps(p, links))))
@@ -239,11 +278,10 @@ def estimate(points: np.ndarray, normals: np.ndarray, laser_id: np.ndarray, angl
     # moves them by itself: the solver's steps are taken in these units
     size = float(np.ptp(points, axis=0).max())
     x_scale = np.tile([1e-3, 1e-3, 1e-3 * size], 2)
-    along = min(cloudmod.mean_spacing(points[s]) for s in sel)
     # the pull: a unit step (1 mrad) costs as much as a gap of PRIOR x the spacing along a stripe at every pair
     weight = PRIOR * along * np.sqrt(n_pairs)
     for _ in range(OUTER_ITERATIONS):
-        fit = least_squares(residuals, p, args=(links, weight), loss="huber", f_scale=max(along, 1e-12),
+        fit = least_squares(residuals, p, jac=jacobian, args=(links, weight), loss="huber", f_scale=max(along, 1e-12),
                             x_scale=x_scale, method="trf")
         step = np.abs(fit.x - p) / x_scale
         p = fit.x
@@ -256,7 +294,32 @@ def estimate(points: np.ndarray, normals: np.ndarray, laser_id: np.ndarray, angl
         new = m.laser_at(p[3 * k:3 * k + 3])
         tilt, shift = plane_change(m.laser, new, m.q0)
         fits.append(PlaneFit(m.laser.id, m.laser, new, tilt, shift))
-    return Estimate(fits, before, after, int(sum(len(i) for _, i, _, _ in links)))
+    return Estimate(fits, before, after, int(sum(len(i) for _, i, _, _, _ in links)))
+
+
+def quadratic_weights(rel: np.ndarray, normals: np.ndarray, scale: float) -> tuple[np.ndarray, np.ndarray]:
+    """Weights (n, K) giving, as a weighted mean of K neighbours (`rel`: their positions relative to
+    the query point, (n, K, 3)), the value at the query point of the quadratic height field over the
+    tangent plane of `normals` fitted to them; and which fits are sound (well-conditioned, not
+    amplifying noise beyond MAX_WEIGHT_NORM: an extrapolation past the neighbours)."""
+    t1 = np.cross(normals, np.array([0.0, 0.0, 1.0]))
+    weak = np.linalg.norm(t1, axis=1) < 1e-3
+    t1[weak] = np.cross(normals[weak], np.array([1.0, 0.0, 0.0]))
+    t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
+    t2 = np.cross(normals, t1)
+    u = np.einsum("nkj,nj->nk", rel, t1) / scale
+    v = np.einsum("nkj,nj->nk", rel, t2) / scale
+    a = np.stack([np.ones_like(u), u, v, u * u, u * v, v * v], axis=2)  # (n, K, 6)
+    ata = a.transpose(0, 2, 1) @ a
+    ev = np.linalg.eigvalsh(ata)  # ascending
+    sound = ev[:, 0] > 1e-6 * ev[:, -1]  # (a condition number of a below 1000)
+    w = np.zeros(u.shape)
+    if sound.any():  # least-squares value at the query point: e0^T (A^T A)^-1 A^T h
+        e0 = np.zeros((int(sound.sum()), 6, 1))
+        e0[:, 0, 0] = 1.0
+        w[sound] = (a[sound] @ np.linalg.solve(ata[sound], e0))[..., 0]
+    sound &= np.sum(w * w, axis=1) <= MAX_WEIGHT_NORM
+    return w, sound
 
 
 def judge(est: Estimate, gap_before: float, gap_after: float, units: str) -> tuple[bool, str, str | None]:
