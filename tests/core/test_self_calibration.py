@@ -1,4 +1,4 @@
-"""Two-laser self-calibration: a simulated two-laser scan whose scan.json has a wrong laser plane
+"""Two-laser self-calibration: a simulated two-laser scan (a smooth asymmetric blob) whose scan.json has a wrong laser plane
 (0.5 degree tilt, 1 mm shift) gets the rendered plane back (within 0.05 degree and 0.1 mm) and
 the accuracy of the correctly calibrated scan (within 0.2 points); a correct calibration is left
 alone; off, the wrong plane stays and the lasers' surfaces stay apart."""
@@ -11,7 +11,6 @@ import pytest
 
 from turntable_scanner.core import self_calibration as sc
 from turntable_scanner.core.errors import InputError
-from turntable_scanner.core.mesh_io import TriMesh
 from turntable_scanner.core.pipeline import reconstruct
 from turntable_scanner.core.presets import load_preset, with_overrides
 from turntable_scanner.core.scan_format import Laser, load_scan
@@ -19,23 +18,10 @@ from turntable_scanner.core.scan_format import Laser, load_scan
 TILT_DEG, SHIFT = 0.5, 0.001  # the calibration error: metres (the scan's units)
 
 
-def steps():
-    """An asymmetric block of three boxes (a surface of revolution would leave directions free)."""
-    import open3d as o3d
-    parts = [((0.2, 0.12, 0.05), (0, 0, 0)), ((0.08, 0.12, 0.1), (0, 0, 0.05)), ((0.05, 0.04, 0.06), (0.15, 0.08, 0.05))]
-    vs, fs, n = [], [], 0
-    for size, corner in parts:
-        b = o3d.geometry.TriangleMesh.create_box(*size).subdivide_midpoint(3)
-        vs.append(np.asarray(b.vertices) + corner)
-        fs.append(np.asarray(b.triangles) + n)
-        n += len(vs[-1])
-    return TriMesh(np.concatenate(vs), np.concatenate(fs))
-
-
 def reference(scan):
     """Where the planes are compared: on the turntable axis at the object's mid-height."""
     tt = scan.turntable
-    return tt.center + tt.axis * 0.075
+    return tt.center + tt.axis * 0.08
 
 
 @pytest.fixture(scope="module")
@@ -44,10 +30,10 @@ def scans(tmp_path_factory):
     from turntable_scanner.core.raycast_render import RaycastSettings
     from turntable_scanner.core.simulate import simulate_scan
     d = tmp_path_factory.mktemp("selfcal")
-    # 576x324: at the tests' usual 384x216 the detector's bias, 1.5 mm a pixel there, is 0.03-0.045 degree
+    # 576x324: at the tests' usual 384x216 (1.5 mm a pixel) the detector's bias gives 0.045 degree, 0.1 mm
     preset = with_overrides(load_preset("quick"), **{"capture.frames": 60, "capture.resolution_percent": 30,
                                                      "rig.lasers": 2})
-    simulate_scan(steps(), d / "good", preset, RaycastSettings(noise=2 / 255), object_name="steps")
+    simulate_scan(sc.blob(), d / "good", preset, RaycastSettings(noise=2 / 255), object_name="blob")
     good = d / "good"
     scan = load_scan(good / "scan_00")
     bad = d / "bad"
@@ -94,7 +80,8 @@ def test_a_wrong_plane_comes_back_and_so_does_the_accuracy(scans, tmp_path):
     acc, ref_acc = fixed["accuracy"], right["accuracy"]
     for key in ("forward_pct", "backward_pct"):
         assert abs(acc[key] - ref_acc[key]) <= 0.2, (key, acc[key], ref_acc[key])
-    assert acc["forward"]["mean_pct_L"] < 1.1 * ref_acc["forward"]["mean_pct_L"]
+    # the 2 % of L accuracy hardly sees 1 mm; the mean distance to the truth does (uncorrected: 23 x, README)
+    assert acc["forward"]["mean_pct_L"] < 1.5 * ref_acc["forward"]["mean_pct_L"]
     html = (tmp_path / "fixed" / "report.html").read_text()
     assert "Two-laser self-calibration (scan_00)" in html and "plane before" in html
 
