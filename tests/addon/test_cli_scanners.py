@@ -27,3 +27,14 @@ def test_import_of_a_folder_without_config_exits_2(tmp_path, capsys):
     assert run(["import-scan", str(tmp_path), "--from", "fabscan", "--out", str(tmp_path / "o")]) == 2
     assert "default.config.json" in capsys.readouterr().err
     assert run(["import-scan", str(tmp_path), "--from", "horus", "--out", str(tmp_path / "o")]) == 2
+
+
+def test_no_self_calibration_turns_it_off(two_laser_scan, tmp_path, capsys):
+    src, _ = two_laser_scan
+    for flag, out in (([], "on"), (["--no-self-calibration"], "off")):
+        assert run(["reconstruct", str(src), "--out", str(tmp_path / out), "--preset", "quick", "--until", "cloud",
+                    *flag]) == 0
+    on, off = (json.loads((tmp_path / d / "report.json").read_text())["self_calibration"] for d in ("on", "off"))
+    assert on[0]["scan"] == "scan_00" and not on[0]["applied"] and "already agree" in on[0]["reason"]
+    assert off == [{"scan": "scan_00", "applied": False,
+                    "reason": "off (reconstruct.self_calibration false, --no-self-calibration)"}]

@@ -140,7 +140,14 @@ def test_a_perturbed_laser_plane_is_flagged_by_the_two_laser_consistency(capture
     cfg = json.loads((capture / "default.config.json").read_text())
     cfg["calibration"]["laser_planes"][1]["distance"] += 3.0
     cfg_path.write_text(json.dumps(cfg))
-    bad = reconstruct(fabscan.import_capture(off, tmp_path / "bad").root.parent, tiny_preset, until="cloud")
+    from turntable_scanner.core.presets import with_overrides
+    as_calibrated = with_overrides(tiny_preset, **{"reconstruct.self_calibration": False})
+    bad = reconstruct(fabscan.import_capture(off, tmp_path / "bad").root.parent, as_calibrated, until="cloud")
     g, b = good["laser_consistency"], bad["laser_consistency"]
     assert g["warning"] is None and g["gap_median_mm"] < 0.2
     assert b["warning"] and b["gap_median_mm"] > 2.0 and b["nn_median_mm"] > 2.0
+    # self-calibration (on by default) closes the gap and says the calibration is off
+    fixed = reconstruct(tmp_path / "bad", tiny_preset, out_dir=tmp_path / "fixed", until="cloud")
+    sc = fixed["self_calibration"][0]
+    assert sc["applied"] and "recalibrate" in sc["warning"] and sc["gap_median_before_mm"] > 2.0
+    assert fixed["laser_consistency"]["warning"] is None and fixed["laser_consistency"]["gap_median_mm"] < 0.2

@@ -1,7 +1,8 @@
-"""Two-laser self-calibration: a simulated two-laser scan (a smooth asymmetric blob) whose scan.json has a wrong laser plane
-(0.5 degree tilt, 1 mm shift) gets the rendered plane back (within 0.05 degree and 0.1 mm) and
+"""Two-laser self-calibration: a simulated two-laser scan (a smooth asymmetric blob) whose
+scan.json has a wrong laser plane (0.5 degree tilt, 1 mm shift) gets the rendered plane back (within 0.05 degree and 0.1 mm) and
 the accuracy of the correctly calibrated scan (within 0.2 points); a correct calibration is left
-alone; off, the wrong plane stays and the lasers' surfaces stay apart."""
+alone; off, the wrong plane stays and the lasers' surfaces stay apart; a large correction is
+refused, one that does not clearly close the gap is not applied."""
 
 import json
 import shutil
