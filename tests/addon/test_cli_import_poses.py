@@ -82,7 +82,10 @@ def test_two_captures_imported_together_are_registered_and_merged(two_poses, tmp
     # one surface, not two: as accurate as the simulated multi-pose scan, with the truth's area
     acc, ref = report["accuracy"], sim["accuracy"]
     assert acc["forward_pct"] >= ref["forward_pct"] - 1.5 and acc["backward_pct"] >= ref["backward_pct"] - 1.0
-    assert area(read_mesh(res / "mesh.ply")) < 1.1 * area(read_mesh(d / "truth.ply"))
+    # (two surfaces, "mesh inside mesh", would have about twice the truth's area; this tiny capture's
+    # Poisson mesh has some 10 % more than the truth with the simulated poses too)
+    merged = area(read_mesh(res / "mesh.ply"))
+    assert merged < 1.1 * area(read_mesh(d / "sim" / "mesh.ply")) and merged < 1.3 * area(read_mesh(d / "truth.ply"))
     html = (res / "report.html").read_text()
     assert "Registration (global)" in html and "median gap to the first pose" in html
     # both lasers of each pass agree already: self-calibration measured them and left them alone
