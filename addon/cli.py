@@ -65,6 +65,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "capture.poses")
     s.add_argument("--pose-seed", type=int, default=0, help="seed of the poses' random in-plane turns (default 0)")
     _registration_flags(s)
+    _self_calibration_flag(s)
     s.add_argument("--heatmap", action="store_true",
                    help="also render heatmap.png (Blender, Eevee) of the result beside its ground truth, "
                         "with the colour scale, and put it in report.html")
@@ -78,6 +79,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--until", choices=("cloud", "mesh"), default="mesh",
                    help="stop after the point cloud (frames to clouds only), or go on to the mesh (default)")
     _registration_flags(r)
+    _self_calibration_flag(r)
     _reconstruct_flags(r)
 
     m = sub.add_parser("mesh", help="mesh a point cloud (PLY/PCD with normals) and evaluate it")
@@ -139,13 +141,19 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a tiny workload (2 poses x 24 frames at 10 %%, evaluate 20k/10k) to check the bench works")
 
     im = sub.add_parser("import-scan", help="reconstruct a capture of a real FabScanPi or Horus/Ciclop scanner")
-    im.add_argument("src", metavar="SRC", type=Path, help="capture folder: frames and the scanner's config/calibration")
+    im.add_argument("src", metavar="CAPTURE", type=Path, nargs="+",
+                    help="capture folder: frames and the scanner's config/calibration; several captures of one object "
+                         "(it was moved between them, or each laser scanned in its own pass) are registered with no "
+                         "prior (--registration global), merged and meshed: scan_00/, scan_01/, ... and "
+                         "cloud_pose_NN.ply in the first capture's frame")
     im.add_argument("--from", dest="scanner", required=True, choices=("fabscan", "horus"), help="the scanner that made it")
     im.add_argument("--out", required=True, type=Path, help="result directory: scan_00/scan.json, cloud, mesh, report")
     im.add_argument("--config", type=Path, help="the config/calibration JSON, when it is not in SRC")
     im.add_argument("--preset", default="default", help="preset whose reconstruct settings to use")
     im.add_argument("--truth", type=Path, help="ground-truth mesh to evaluate against (in metres, turntable frame)")
-    im.add_argument("--no-reconstruct", action="store_true", help="only write scan_00/scan.json")
+    im.add_argument("--no-reconstruct", action="store_true", help="only write scan_NN/scan.json")
+    _registration_flags(im, default="global")
+    _self_calibration_flag(im)
     _reconstruct_flags(im)
 
     ex = sub.add_parser("export-scan", help="write a scan directory as a FabScanPi or Horus capture (frames + config)")
@@ -217,15 +225,23 @@ def _reconstruct_flags(p):
     g.add_argument("--csv", type=Path, help="append a row of results to this CSV file")
 
 
-def _registration_flags(p):
+def _registration_flags(p, default: str | None = None):
     g = p.add_argument_group("multi-pose registration")
-    g.add_argument("--registration", choices=_choices("reconstruct", "registration"),
+    g.add_argument("--registration", choices=_choices("reconstruct", "registration"), default=default,
                    help="nominal: start from each pose's recorded nominal rotation; global: FPFH + RANSAC with "
                         "no prior; report2020: the 2020 report's Open3D FPFH + RANSAC + ICP, not validated "
-                        "(default: the preset's reconstruct.registration, nominal unless it says)")
+                        + (f"(default: {default})" if default else
+                           "(default: the preset's reconstruct.registration, nominal unless it says)"))
     g.add_argument("--registration-seed", type=int, default=0, help="RANSAC seed (default 0)")
     g.add_argument("--strict-registration", action="store_true",
                    help="fail (exit 2) when a pose's alignment is ambiguous or failed, instead of leaving it out")
+
+
+def _self_calibration_flag(p):
+    p.add_argument("--no-self-calibration", action="store_true", default=None,
+                   help="keep the laser planes as calibrated: no two-laser self-calibration (which, when both lasers "
+                        "of a pass see the surface, corrects their planes where that clearly closes the gap between "
+                        "their surfaces; preset key reconstruct.self_calibration)")
 
 
 def _registration(args) -> dict:
@@ -248,6 +264,7 @@ def _preset(args):
         "reconstruct.pixel_skip": getattr(args, "pixel_skip", None),
         "reconstruct.image_skip": getattr(args, "image_skip", None),
         "reconstruct.mesher": getattr(args, "mesher", None),
+        "reconstruct.self_calibration": False if getattr(args, "no_self_calibration", None) else None,
     })
 
 
@@ -298,6 +315,9 @@ def _done(report: dict, out: Path, csv_path) -> int:
     for problem in (report.get("checks") or {}).get("frames", [])[:20]:
         print(f"turntable-scanner: warning: {problem['file']} (frame {problem['frame']}): {problem['problem']}: "
               f"found {problem['found']}; expected {problem['expected']}", file=sys.stderr)
+    for sc in report.get("self_calibration") or []:
+        if sc.get("warning"):
+            print(f"turntable-scanner: warning: {sc['scan']}: {sc['warning']}", file=sys.stderr)
     for reason in reasons:
         print(f"turntable-scanner: flagged: {reason}", file=sys.stderr)
     return EXIT_FLAGGED if reasons else EXIT_OK
@@ -488,13 +508,17 @@ def run(argv) -> int:
             print(f"Written {args.out / 'renderers.json'}, {args.out / 'renderers.md'}")
             return EXIT_OK
         if args.command == "import-scan":
-            from ..core import fabscan, horus
-            scan = {"fabscan": fabscan, "horus": horus}[args.scanner].import_capture(args.src, args.out, args.config)
+            from ..core.scanner_calibration import import_captures
+            from ..core.validate import check_output_dir
+            check_output_dir(args.out)
+            scans = import_captures(args.src, args.scanner, args.out, args.config)
             if args.no_reconstruct:
-                print(f"scan.json in {scan.root}: {len(scan.frames)} frames, {len(scan.lasers)} laser(s)")
+                for scan in scans:
+                    print(f"scan.json in {scan.root}: {len(scan.frames)} frames, {len(scan.lasers)} laser(s)")
                 return EXIT_OK
             from ..core.pipeline import reconstruct
-            report = reconstruct(args.out, _preset(args), truth_path=args.truth, progress_stream=sys.stderr)
+            report = reconstruct(args.out, _preset(args), truth_path=args.truth, progress_stream=sys.stderr,
+                                 registration=_registration(args))
             if (report.get("laser_consistency") or {}).get("warning"):
                 print(f"turntable-scanner: warning: {report['laser_consistency']['warning']}", file=sys.stderr)
             return _done(report, args.out, args.csv)

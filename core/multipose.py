@@ -59,8 +59,9 @@ def nominal_prior(scans) -> list | None:
 
 
 def clean_pose(scan, raw, settings: dict, skip: int):
-    """Filter and normals of one pose's raw cloud, its local sampling gap and its stripe support
-    points (the single-pose steps of core.pipeline), with their stage times."""
+    """Filter, normals and two-laser self-calibration of one pose's raw cloud, its local sampling gap
+    and its stripe support points (the single-pose steps of core.pipeline), with their stage times
+    and the self-calibration's report (None when it did not run)."""
     from . import pipeline as pl
     part = StageTimer()
     with part.stage("filter"):
@@ -68,11 +69,14 @@ def clean_pose(scan, raw, settings: dict, skip: int):
         c, n_counts = pl.clean_cloud(raw, settings, scale, link)
     with part.stage("normals"):
         nrm = pl.cloud_normals(c, settings, scale)
+    with part.stage("lasers"):  # each pass's two lasers brought together before the poses are
+        c, nrm, selfcal, recleaned = pl.self_calibrate(c, nrm, scan, settings, scale, raw, link)
+        n_counts = recleaned or n_counts
     along = cloudmod.mean_spacing(c.points)
     gap = pl.LocalGap(scan, along, pl.frame_step_rad(scan, skip), pl.fill_spacing(c.points, along, settings))
     with part.stage("filter"):
         support = pl.stripe_support(c.points, c.frame, c.cut, nrm, gap.along, link, settings)
-    return c, nrm, gap, support, n_counts, part
+    return c, nrm, gap, support, n_counts, part, selfcal
 
 
 def reconstruct_poses(scan_dirs, preset: dict, out_dir, truth_path=None, progress_stream=None,
@@ -114,7 +118,9 @@ def reconstruct_poses(scan_dirs, preset: dict, out_dir, truth_path=None, progres
         with timer.stage("wait"):
             results = [f.result() for f in cleaned]
     clouds, normals, gaps, counts, supports = [], [], [], [], []
-    for b, (c, nrm, gap, support, n_counts, part) in zip(builders, results):  # stage times summed over the poses
+    selfcal = [{"scan": d.name, **r[-1]} for d, r in zip(scan_dirs, results) if r[-1]]
+    extra = {**({"self_calibration": selfcal} if selfcal else {}), **(extra or {})}
+    for b, (c, nrm, gap, support, n_counts, part, _) in zip(builders, results):  # stage times summed over the poses
         n_counts = {"detected": b.points_detected, **n_counts}
         for name, seconds in part.seconds.items():
             timer.add(name, seconds)
@@ -143,6 +149,14 @@ def reconstruct_poses(scan_dirs, preset: dict, out_dir, truth_path=None, progres
             entry.update(reg.pose_errors(a.transform, np.asarray(t_src, float), np.asarray(t_ref, float),
                                          c.points.mean(0), L, a.symmetry))
         poses.append(entry)
+    mm = pl.MM_PER_UNIT.get(scans[0].units)
+    ref_pts = reg.apply(aligns[0].transform, clouds[0].points)
+    ref_nrm = normals[0] @ aligns[0].transform[:3, :3].T
+    for k, entry in enumerate(poses[1:], 1):  # how well each pose's cloud lies on the first pose's, where they overlap
+        g = cloudmod.surface_gap(reg.apply(aligns[k].transform, clouds[k].points), ref_pts, ref_nrm,
+                                 2.0 * gaps[0].along + 2.0 * float(np.median(gaps[0](ref_pts[::max(1, len(ref_pts) // 2000)]))))
+        entry["gap_to_first"] = {**g, **{f"{n}_mm": (g[n] * mm if mm and g[n] is not None else None)
+                                         for n in ("gap_median", "gap_p95")}}
     excluded = [p["scan"] for p in poses if p["status"] in ("ambiguous", "failed")]
     registration_report = {"mode": opts["mode"], "seed": int(opts["seed"]), "strict": bool(opts["strict"]),
                            "poses": poses, "pose_graph": graph, "merged": [p["scan"] for p in poses if p["scan"] not in excluded],
@@ -184,6 +198,10 @@ def _mesh_and_report(stage_dir, out_dir, pts, nrm, attrs, pose_id, keep, aligns,
     with timer.stage("write"):
         outputs = {"cloud": write_cloud(pts, stage_dir / "cloud.ply", nrm, **attrs).name,
                    "cloud_pcd": write_cloud(pts, stage_dir / "cloud.pcd", nrm, **attrs).name}
+        for k in keep:  # each merged pose's cloud in the first pose's frame, as the per-laser clouds are written
+            sel = pose_id == k
+            outputs[f"cloud_pose_{k:02d}"] = write_cloud(pts[sel], stage_dir / f"cloud_pose_{k:02d}.ply", nrm[sel],
+                                                         **{n: v[sel] for n, v in attrs.items()}).name
     mesh = None
     if until != "cloud":
         with timer.stage("mesh"):
