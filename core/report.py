@@ -180,7 +180,7 @@ def render_html(report: dict, figures: list[tuple[str, str]]) -> str:
             p["scan"], p["status"], p.get("method"), p.get("fitness"), p.get("rmse_pct_L"), p.get("rotation_error_deg", "-"),
             p.get("translation_error_pct_L", "-"), gap(p), p.get("message", ""))) + "</tr>" for p in reg["poses"])
         parts.append("<table><tr>" + "".join(f"<th>{h}</th>" for h in head) + f"</tr>{body}</table>")
-    else:
+    if not acc:
         parts.append("<p>No ground truth given: accuracy not measured.</p>")
     for title, fragment in figures:
         parts.append(f"<h2>{html.escape(title)}</h2>{fragment}")
