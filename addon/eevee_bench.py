@@ -97,13 +97,28 @@ VARIANTS = (
 )
 
 
-def eevee_timing(preset: dict, angles=(0.0, 37.0, 74.0, 111.0), variants=VARIANTS, progress_stream=None) -> dict:
-    """Seconds per frame (first render of a variant excluded: shader compilation) and stripe
-    agreement with the first variant, for each variant."""
+def _suzanne_rig(preset: dict):
+    """A new scene with Suzanne on the rig of `preset`, rendered by Eevee: (scene, rig geometry, preset)."""
     scene = reset_scene()
     ob = rigmod.mesh_object_from_file("suzanne")
     preset = {**preset, "capture": {**preset["capture"], "engine": "eevee"}}
-    geo = rigmod.create_rig(scene, ob, preset)
+    return scene, rigmod.create_rig(scene, ob, preset), preset
+
+
+def _render(scene, angle: float, path: Path) -> float:
+    """Render the turntable at `angle` to `path`; the seconds it took (render and write)."""
+    rigmod.set_turntable_angle(angle)
+    scene.render.filepath = str(path)
+    t0 = time.perf_counter()
+    with _quiet_stdout():
+        bpy.ops.render.render(write_still=True, scene=scene.name)
+    return time.perf_counter() - t0
+
+
+def eevee_timing(preset: dict, angles=(0.0, 37.0, 74.0, 111.0), variants=VARIANTS, progress_stream=None) -> dict:
+    """Seconds per frame (first render of a variant excluded: shader compilation) and stripe
+    agreement with the first variant, for each variant."""
+    scene, geo, preset = _suzanne_rig(preset)
     w, h = geo.camera.width, geo.camera.height
     settings = preset["reconstruct"]
     out, reference = [], None
@@ -118,14 +133,10 @@ def eevee_timing(preset: dict, angles=(0.0, 37.0, 74.0, 111.0), variants=VARIANT
             ext = {"OPEN_EXR": ".exr", "PNG": ".png"}.get(scene.render.image_settings.file_format, ".tif")
             times, stripes = [], []
             for i, angle in enumerate((angles[0], *angles)):  # the first render warms up and is not timed
-                rigmod.set_turntable_angle(angle)
                 path = Path(tmp) / f"{name}_{i}{ext}"
-                scene.render.filepath = str(path)
-                t0 = time.perf_counter()
-                with _quiet_stdout():
-                    bpy.ops.render.render(write_still=True, scene=scene.name)
+                seconds = _render(scene, angle, path)
                 if i:
-                    times.append(time.perf_counter() - t0)
+                    times.append(seconds)
                     stripes.append(detect_frame(_load(path, w, h), settings))
             entry = {"name": name, "description": description, "seconds_per_frame": round(float(np.mean(times)), 3),
                      "samples": int(scene.eevee.taa_render_samples), "points": int(sum(len(s) for s in stripes))}
@@ -200,10 +211,7 @@ def frame_format_timing(preset: dict, angles=(0.0, 37.0), formats=FORMATS, progr
     (core.images.read_raw, from the page cache, best of `read_repeats`) and to detect its stripe,
     and the stripe's agreement with the uncompressed 16-bit frames (8-bit quantisation shows)."""
     import os
-    scene = reset_scene()
-    ob = rigmod.mesh_object_from_file("suzanne")
-    preset = {**preset, "capture": {**preset["capture"], "engine": "eevee"}}
-    geo = rigmod.create_rig(scene, ob, preset)
+    scene, geo, preset = _suzanne_rig(preset)
     w, h = geo.camera.width, geo.camera.height
     settings = preset["reconstruct"]
     out, stripes_by = [], {}
@@ -218,37 +226,31 @@ def frame_format_timing(preset: dict, angles=(0.0, 37.0), formats=FORMATS, progr
                 continue
             times, paths = [], []
             for i, angle in enumerate(((angles[0],) if warm else ()) + tuple(angles)):
-                rigmod.set_turntable_angle(angle)
                 path = Path(tmp) / f"{name}_{i}{ext}"
-                scene.render.filepath = str(path)
-                t0 = time.perf_counter()
-                with _quiet_stdout():
-                    bpy.ops.render.render(write_still=True, scene=scene.name)
+                seconds = _render(scene, angle, path)
                 if warm and i == 0:
                     continue
-                times.append(time.perf_counter() - t0)
+                times.append(seconds)
                 paths.append(path)
             warm = False
+            written = {"name": name, "description": description, "render_and_write_s": round(float(np.mean(times)), 3),
+                       "bytes_per_frame": int(np.mean([os.path.getsize(p) for p in paths]))}
             read, det, stripes = [], [], []
             try:
-                read_raw(paths[0], w, h, encoding)
+                for _ in range(read_repeats):
+                    for p in paths:
+                        t0 = time.perf_counter()
+                        raw = read_raw(p, w, h, encoding)
+                        t1 = time.perf_counter()
+                        s = detect_frame(raw, settings)
+                        read.append(t1 - t0)
+                        det.append(time.perf_counter() - t1)
+                        if len(stripes) < len(paths):
+                            stripes.append(s)
             except InputError as exc:  # a format this project's reader cannot decode (no codec installed)
-                out.append({"name": name, "description": description, "render_and_write_s": round(float(np.mean(times)), 3),
-                            "bytes_per_frame": int(np.mean([os.path.getsize(p) for p in paths])), "error": str(exc)})
+                out.append({**written, "error": str(exc)})
                 continue
-            for _ in range(read_repeats):
-                for p in paths:
-                    t0 = time.perf_counter()
-                    raw = read_raw(p, w, h, encoding)
-                    t1 = time.perf_counter()
-                    s = detect_frame(raw, settings)
-                    read.append(t1 - t0)
-                    det.append(time.perf_counter() - t1)
-                    if len(stripes) < len(paths):
-                        stripes.append(s)
-            entry = {"name": name, "description": description, "encoding": encoding,
-                     "render_and_write_s": round(float(np.mean(times)), 3),
-                     "bytes_per_frame": int(np.mean([os.path.getsize(p) for p in paths])),
+            entry = {**written, "encoding": encoding,
                      "read_ms": round(1e3 * float(np.min(read)), 2), "detect_ms": round(1e3 * float(np.min(det)), 2),
                      "points": int(sum(len(s) for s in stripes))}
             stripes_by[name] = stripes
@@ -266,27 +268,22 @@ def resolution_timing(preset: dict, percents=(30, 50, 60, 100), angles=(0.0, 37.
     """Eevee's seconds per frame at each resolution percentage of the preset's image (the rig's
     render configuration and samples; the process's first render, shader compilation, excluded
     and reported apart as `first_frame_s`)."""
-    scene = reset_scene()
-    ob = rigmod.mesh_object_from_file("suzanne")
-    preset = {**preset, "capture": {**preset["capture"], "engine": "eevee"}}
-    geo = rigmod.create_rig(scene, ob, preset)
+    from ..core.presets import with_overrides
+    from ..core.simulate import image_size
+    scene, _, preset = _suzanne_rig(preset)
     cap = preset["capture"]
     out, first = [], None
     with tempfile.TemporaryDirectory() as tmp:
         for pct in percents:
-            w, h = round(cap["resolution_x"] * pct / 100), round(cap["resolution_y"] * pct / 100)
+            w, h = image_size(with_overrides(preset, **{"capture.resolution_percent": pct}))  # as a scan's frames
             rigmod.configure_render(scene, preset, w, h)
             times = []
             for i, angle in enumerate(((angles[0],) if first is None else ()) + tuple(angles)):
-                rigmod.set_turntable_angle(angle)
-                scene.render.filepath = str(Path(tmp) / f"r{pct}_{i}.tif")
-                t0 = time.perf_counter()
-                with _quiet_stdout():
-                    bpy.ops.render.render(write_still=True, scene=scene.name)
+                seconds = _render(scene, angle, Path(tmp) / f"r{pct}_{i}.tif")
                 if first is None:
-                    first = time.perf_counter() - t0
+                    first = seconds
                     continue
-                times.append(time.perf_counter() - t0)
+                times.append(seconds)
             out.append({"resolution_pct": pct, "image": [w, h], "seconds_per_frame": round(float(np.mean(times)), 3)})
             if progress_stream is not None:
                 print(f"eevee {pct} % ({w}x{h}): {out[-1]['seconds_per_frame']:.2f} s/frame", file=progress_stream, flush=True)

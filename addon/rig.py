@@ -164,11 +164,10 @@ def object_cylinder(ob: bpy.types.Object) -> tuple[float, float]:
 def apply_rig(scene, ob: bpy.types.Object, preset: dict) -> RigGeometry:
     """Size and place turntable, laser (with its viewport sheet) and camera for `ob`, already on
     the turntable; the objects are made on first use and updated in place after that."""
-    cap, rig = preset["capture"], preset["rig"]
+    from ..core.simulate import image_size
+    rig = preset["rig"]
     radius, height = object_cylinder(ob)
-    pct = cap.get("resolution_percent", 100) / 100.0
-    w = max(16, int(cap.get("resolution_x", 1920) * pct))
-    h = max(16, int(cap.get("resolution_y", 1080) * pct))
+    w, h = image_size(preset)
     geo = build_rig(radius, height, w, h, rig)
     coll = ensure_collection(scene)
 
