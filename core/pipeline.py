@@ -169,7 +169,7 @@ class CloudBuilder:
         instead of threads read the 3 x 400 frames of `make bench` in 4.2 s instead of 8.0, but
         gained nothing in the whole reconstruction, where the previous pose's clean-up shares
         the two cores: measured 2026-12-16.)"""
-        results = self._threaded(frames, workers, read_and_detect)
+        results = self._threaded(frames, workers)
         while True:
             with self.timer.stage("wait"):
                 item = next(results, None)
@@ -182,21 +182,22 @@ class CloudBuilder:
             if progress is not None:
                 progress.step()
 
-    def _threaded(self, frames, workers: int, work):
+    def _threaded(self, frames, workers: int):
+        """read_and_detect of each frame in `workers` threads: (frame, its results), in frame order."""
         from collections import deque
         from concurrent.futures import ThreadPoolExecutor
         pending = deque()
         todo = iter(frames)
         with ThreadPoolExecutor(max_workers=workers) as pool:
             for f in todo:
-                pending.append((f, pool.submit(work, self, f)))
+                pending.append((f, pool.submit(read_and_detect, self, f)))
                 if len(pending) >= 2 * workers:
                     break
             while pending:
                 frame, future = pending.popleft()
                 nxt = next(todo, None)
                 if nxt is not None:
-                    pending.append((nxt, pool.submit(work, self, nxt)))
+                    pending.append((nxt, pool.submit(read_and_detect, self, nxt)))
                 yield (frame, *future.result())
 
     def cloud(self) -> Cloud:
