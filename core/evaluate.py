@@ -60,20 +60,27 @@ def _stats(d: np.ndarray, L: float) -> dict:
     return {**vals, **{f"{k}_pct_L": 100.0 * v / L for k, v in vals.items()}}
 
 
+def distances(truth: TriMesh, recon: TriMesh) -> tuple[np.ndarray, np.ndarray]:
+    """(forward, backward): each reconstructed vertex's distance to the truth surface, each truth
+    vertex's to the reconstruction (inf when it has no faces)."""
+    fwd = point_to_mesh(recon.vertices, truth) if len(recon.faces) else np.zeros(0)
+    bwd = point_to_mesh(truth.vertices, recon) if len(recon.faces) else np.full(len(truth.vertices), np.inf)
+    return fwd, bwd
+
+
 def evaluate(truth: TriMesh, recon: TriMesh, scannable: np.ndarray | None = None,
-             face_samples: int = 100_000) -> dict:
+             face_samples: int = 100_000, dist: tuple[np.ndarray, np.ndarray] | None = None) -> dict:
     """Forward/backward/total accuracy and the distance statistics both ways.
 
     forward: reconstructed vertices to the truth surface; backward: truth vertices to the
     reconstructed surface. `forward_faces_pct` measures forward on `face_samples` points spread
     over the reconstruction's faces too (a mesh whose vertices sit on the truth can still have
     faces that cut across a concavity). `scannable` (bool per truth vertex) adds backward on the
-    scannable surface only.
+    scannable surface only. `dist`: `distances(truth, recon)` when the caller has them already.
     """
     L = truth.longest_axis
     tol = ACCURACY_FRACTION * L
-    fwd = point_to_mesh(recon.vertices, truth) if len(recon.faces) else np.zeros(0)
-    bwd = point_to_mesh(truth.vertices, recon) if len(recon.faces) else np.full(len(truth.vertices), np.inf)
+    fwd, bwd = dist if dist is not None else distances(truth, recon)
     pct = lambda d, t: float(100.0 * np.mean(d <= t)) if d.size else 0.0  # noqa: E731
     forward, backward = pct(fwd, tol), pct(bwd, tol)
     out = {

@@ -17,7 +17,7 @@ import numpy as np
 from . import cloud as cloudmod
 from .detect import detect_frame
 from .errors import InputError
-from .evaluate import evaluate
+from .evaluate import distances, evaluate
 from .images import RawFrame, read_raw
 from .mesh_io import TriMesh, read_mesh, write_cloud, write_mesh
 from .meshing import build_mesh
@@ -527,7 +527,7 @@ def write_meshes(mesh: TriMesh, out_dir: Path) -> dict:
 def finish(mesh: TriMesh, truth_path, report: dict, out_dir: Path, timer: StageTimer, scans=None) -> dict:
     """Evaluate against the truth (when there is one), write report.html and report.json. With the
     scans (their scan.json truth.pose), backward accuracy on the scannable surface too."""
-    truth = None
+    truth = dist = None
     if truth_path is not None:
         with timer.stage("evaluate"):
             truth = read_mesh(truth_path)
@@ -535,11 +535,12 @@ def finish(mesh: TriMesh, truth_path, report: dict, out_dir: Path, timer: StageT
             if scans:
                 from .scannable import scannable
                 seen = scannable(truth, scans)
-            report["accuracy"] = evaluate(truth, mesh, scannable=seen)
+            dist = distances(truth, mesh)  # the report's histograms and heat maps show the same distances
+            report["accuracy"] = evaluate(truth, mesh, scannable=seen, dist=dist)
             report["truth"] = str(truth_path)
     with timer.stage("report"):
         from .report import write_report
-        write_report(report, out_dir, truth=truth, mesh=mesh)
+        write_report(report, out_dir, truth=truth, mesh=mesh, dist=dist)
     report["timings_s"] = {**timer.as_dict(), "reconstruct_total": report["timings_s"]["reconstruct_total"]}
     write_json_atomic(out_dir / "report.json", report)
     return report

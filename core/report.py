@@ -10,18 +10,18 @@ from pathlib import Path
 
 import numpy as np
 
-from .evaluate import point_to_mesh
+from .evaluate import distances
 from .mesh_io import TriMesh
 
 
-def _figures(report: dict, truth: TriMesh, mesh: TriMesh) -> list[tuple[str, str]]:
+def _figures(report: dict, truth: TriMesh, mesh: TriMesh, dist=None) -> list[tuple[str, str]]:
     """(title, HTML) of the error histograms (inline SVG) and the front-view heat maps (PNG). Drawn
     without pyplot: its import and a figure of 200k faces took 10-25 s a report on 2 cores (the
-    largest part of a small scan's wait, and of the test suite's)."""
+    largest part of a small scan's wait, and of the test suite's). `dist`: evaluate.distances(truth,
+    mesh) when the caller has them."""
     L = report["accuracy"]["longest_axis"]
     tol = report["accuracy"]["threshold"]
-    fwd = point_to_mesh(mesh.vertices, truth)
-    bwd = point_to_mesh(truth.vertices, mesh)
+    fwd, bwd = dist if dist is not None else distances(truth, mesh)
     hist = "".join(_histogram_svg(100 * d / L, 100 * tol / L, title) for d, title in (
         (fwd, "forward: reconstruction -> truth"), (bwd, "backward: truth -> reconstruction")))
     vmax = max(float(np.percentile(fwd, 99)), 1e-12)
@@ -270,13 +270,13 @@ def write_csv(path, rows: list[dict], append: bool = False) -> Path:
 
 
 def write_report(report: dict, out_dir, truth: TriMesh | None = None, mesh: TriMesh | None = None,
-                 pictures: list[tuple[str, Path]] = ()) -> Path:
+                 pictures: list[tuple[str, Path]] = (), dist=None) -> Path:
     """report.html: figures computed here, plus `pictures` (title, PNG file) made elsewhere, such as
-    the Blender-rendered heat map."""
+    the Blender-rendered heat map. `dist`: evaluate.distances(truth, mesh), when already computed."""
     figures = [(title, f"<img alt='{html.escape(title)}' src='data:image/png;base64,"
                        f"{base64.b64encode(Path(png).read_bytes()).decode()}'>") for title, png in pictures]
     if report.get("accuracy") and truth is not None:
-        figures += _figures(report, truth, mesh)
+        figures += _figures(report, truth, mesh, dist)
     path = Path(out_dir) / "report.html"
     tmp = path.with_name(f".report.tmp{os.getpid()}.html")
     tmp.write_text(render_html(report, figures))
