@@ -269,7 +269,7 @@ def resolution_timing(preset: dict, percents=(30, 50, 60, 100), angles=(0.0, 37.
     render configuration and samples; the process's first render, shader compilation, excluded
     and reported apart as `first_frame_s`)."""
     from ..core.presets import with_overrides
-    from ..core.simulate import image_size
+    from ..core.rig_geometry import image_size
     scene, _, preset = _suzanne_rig(preset)
     cap = preset["capture"]
     out, first = [], None

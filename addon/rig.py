@@ -164,7 +164,7 @@ def object_cylinder(ob: bpy.types.Object) -> tuple[float, float]:
 def apply_rig(scene, ob: bpy.types.Object, preset: dict) -> RigGeometry:
     """Size and place turntable, laser (with its viewport sheet) and camera for `ob`, already on
     the turntable; the objects are made on first use and updated in place after that."""
-    from ..core.simulate import image_size
+    from ..core.rig_geometry import image_size
     rig = preset["rig"]
     radius, height = object_cylinder(ob)
     w, h = image_size(preset)

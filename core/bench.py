@@ -41,7 +41,8 @@ def make_workload(mesh: TriMesh, out_dir, spec: dict, progress_stream=None) -> t
     """Render the workload into out_dir/workload unless the one there has the same description."""
     from .presets import load_preset, with_overrides
     from .raycast_render import RaycastSettings
-    from .simulate import image_size, simulate_poses
+    from .rig_geometry import image_size
+    from .simulate import simulate_poses
     wdir = Path(out_dir) / "workload"
     marker = wdir / "workload.json"
     capture = with_overrides(load_preset(spec["capture_preset"]), **{

@@ -7,6 +7,7 @@ detector works on the raw pixels and converts only the few above its threshold (
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -146,3 +147,14 @@ def read_frame(path, width: int | None = None, height: int | None = None, encodi
                orient=()) -> np.ndarray:
     """Return the frame as float32 (height, width, 3) in [0, 1], linear light."""
     return read_raw(path, width, height, encoding, orient).linear()
+
+
+def write_frame(path: Path, rgb: np.ndarray, compression: str = "deflate") -> None:
+    """A linear frame as 16-bit TIFF, written atomically: the analytic renderer's frames, in the
+    format the Blender rig writes. Uncompressed frames are mapped back from the file without
+    decoding (`read_raw`)."""
+    import tifffile
+    tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}.tif")
+    tifffile.imwrite(tmp, np.round(np.clip(rgb, 0, 1) * 65535).astype(np.uint16),
+                     compression="zlib" if compression == "deflate" else None)
+    os.replace(tmp, path)

@@ -69,7 +69,7 @@ def rz(deg: float) -> np.ndarray:
 
 def placement(vertices: np.ndarray, rotation: np.ndarray, turn_deg: float = 0.0) -> np.ndarray:
     """4x4: rotate (nominal, then the in-plane turn), then rest on z = 0 centred on the axis
-    (bounding-box centre; the rule of simulate.place_on_turntable and the Blender rig)."""
+    (bounding-box centre; the rule of rig_geometry.place_on_turntable and the Blender rig)."""
     r = rz(turn_deg) @ rotation
     v = vertices @ r.T
     lo, hi = v.min(axis=0), v.max(axis=0)

@@ -19,7 +19,24 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .mesh_io import TriMesh
 from .scan_format import Camera, Laser, Turntable
+
+
+def image_size(preset: dict) -> tuple[int, int]:
+    """The frame size in pixels of a preset's capture: its resolution times its percentage, truncated
+    as Blender truncates it, at least 16 px."""
+    cap = preset["capture"]
+    pct = cap.get("resolution_percent", 100) / 100.0
+    return (max(16, int(cap.get("resolution_x", 1920) * pct)), max(16, int(cap.get("resolution_y", 1080) * pct)))
+
+
+def place_on_turntable(mesh: TriMesh) -> tuple[TriMesh, float, float]:
+    """The mesh resting on z = 0, centred on the axis; and its bounding cylinder radius and height."""
+    lo, hi = mesh.vertices.min(axis=0), mesh.vertices.max(axis=0)
+    v = mesh.vertices - np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, lo[2]])
+    return TriMesh(v, mesh.faces), float(np.linalg.norm(v[:, :2], axis=1).max()), float(hi[2] - lo[2])
+
 
 UP = np.array([0.0, 0.0, 1.0])
 

@@ -159,9 +159,8 @@ def scannable(truth: TriMesh, scans: list[Scan], points: np.ndarray | None = Non
 def pose_coverage(preset: dict):
     """coverage(placed_mesh, points, normals) -> bool per point, for pose planning: the rig that the
     capture would build around the placed mesh (core.rig_geometry), the preset's frames."""
-    from .rig_geometry import build_rig
+    from .rig_geometry import build_rig, image_size, place_on_turntable
     from .scan_format import turntable_frames
-    from .simulate import image_size, place_on_turntable
 
     def coverage(placed: TriMesh, points, normals):
         _, radius, height = place_on_turntable(placed)

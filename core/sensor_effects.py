@@ -251,10 +251,10 @@ def srgb8(rgb_linear: np.ndarray) -> np.ndarray:
 
 def write_encoded_frame(path: Path, rgb_linear: np.ndarray, fx: SensorEffects, compression: str = "deflate") -> None:
     """Write a linear frame as fx.frame_format says, atomically: 16-bit linear TIFF
-    (core.simulate.write_frame), or 8-bit sRGB PNG / JPEG (imageio, Pillow)."""
+    (core.images.write_frame), or 8-bit sRGB PNG / JPEG (imageio, Pillow)."""
     path = Path(path)
     if fx.frame_format == "tiff16":
-        from .simulate import write_frame
+        from .images import write_frame
         write_frame(path, rgb_linear, compression)
         return
     import imageio.v3 as iio

@@ -7,7 +7,6 @@ the reconstruction exactly as Eevee frames do.
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
@@ -15,35 +14,11 @@ import numpy as np
 from .mesh_io import TriMesh, write_mesh
 from .progress import Progress
 from .raycast_render import RaycastRenderer, RaycastSettings
-from .rig_geometry import build_rig
+from .rig_geometry import build_rig, image_size, place_on_turntable
 from .scan_format import FRAME_DIR, SCAN_JSON, Scan, check_output, chunk_steps, save_scan, turntable_frames
 from .sensor_effects import (apply_effects, calibration_error, calibration_record, effects_from_preset,
                              perturb_calibration, write_encoded_frame)
 from .validate import frame_ok, remove_stale_temporaries
-
-
-def place_on_turntable(mesh: TriMesh) -> tuple[TriMesh, float, float]:
-    """The mesh resting on z = 0, centred on the axis; and its bounding cylinder radius and height."""
-    lo, hi = mesh.vertices.min(axis=0), mesh.vertices.max(axis=0)
-    v = mesh.vertices - np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, lo[2]])
-    return TriMesh(v, mesh.faces), float(np.linalg.norm(v[:, :2], axis=1).max()), float(hi[2] - lo[2])
-
-
-def write_frame(path: Path, rgb: np.ndarray, compression: str = "deflate") -> None:
-    """16-bit linear TIFF, written atomically (what the Blender rig writes too). Uncompressed
-    frames are mapped back from the file without decoding (the analytic renderer's noise leaves
-    deflate little to gain: 1.8x smaller, 30-40 ms a frame to decode)."""
-    import tifffile
-    tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}.tif")
-    tifffile.imwrite(tmp, np.round(np.clip(rgb, 0, 1) * 65535).astype(np.uint16),
-                     compression="zlib" if compression == "deflate" else None)
-    os.replace(tmp, path)
-
-
-def image_size(preset: dict) -> tuple[int, int]:
-    cap = preset["capture"]
-    pct = cap.get("resolution_percent", 100) / 100.0
-    return (max(16, int(cap.get("resolution_x", 1920) * pct)), max(16, int(cap.get("resolution_y", 1080) * pct)))
 
 
 def simulate_poses(mesh: TriMesh, out_dir, preset: dict, spec="1", seed: int = 0,

@@ -156,7 +156,7 @@ def inspect_mesh(mesh, path, units: str = "auto", max_faces: int = MAX_FACES):
     """Check a loaded mesh (already turned to +Z up); return it re-centred on the turntable (in double
     precision, before Blender's single-precision vertices) and what was found."""
     from .mesh_io import TriMesh
-    from .simulate import place_on_turntable
+    from .rig_geometry import place_on_turntable
     v, f = mesh.vertices, mesh.faces
     if max_faces and len(f) > max_faces:
         raise InputError(f"mesh has {len(f):,} faces, more than the limit of {max_faces:,}; expected at most "

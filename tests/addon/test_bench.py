@@ -51,5 +51,5 @@ def test_frame_formats_and_resolutions_are_timed_read_back_and_compared():
     assert none["read_ms"] > 0 and deflate["points"] == none["points"] > 0
     assert deflate["stripe_rms_px"] == 0.0  # lossless: the same stripe
     res = resolution_timing(preset, percents=(5, 8), angles=(0.0,))
-    assert [r["image"] for r in res["resolutions"]] == [[96, 54], [153, 86]]  # as a scan at 5 and 8 % (core.simulate.image_size)
+    assert [r["image"] for r in res["resolutions"]] == [[96, 54], [153, 86]]  # as a scan at 5 and 8 % (core.rig_geometry.image_size)
     assert res["first_frame_s"] > 0 and all(r["seconds_per_frame"] > 0 for r in res["resolutions"])

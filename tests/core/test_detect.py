@@ -106,7 +106,7 @@ def test_detection_on_stored_pixels_equals_detection_on_the_converted_frame(dtyp
 
 def test_uncompressed_tiff_frames_read_like_compressed_ones(tmp_path):
     from turntable_scanner.core.images import read_frame, read_raw
-    from turntable_scanner.core.simulate import write_frame
+    from turntable_scanner.core.images import write_frame
     img = synthetic_stripe_image([50.0] * 30, noise=0.01)
     write_frame(tmp_path / "a.tif", img, "deflate")
     write_frame(tmp_path / "b.tif", img, "none")

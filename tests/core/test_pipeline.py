@@ -78,7 +78,7 @@ def test_default_detector_is_within_005_px_of_the_renderers_true_centres(peak):
     from turntable_scanner.core.presets import load_preset, with_overrides
     from turntable_scanner.core.rig_geometry import build_rig
     from turntable_scanner.core.scan_format import Frame, Scan
-    from turntable_scanner.core.simulate import image_size, place_on_turntable
+    from turntable_scanner.core.rig_geometry import image_size, place_on_turntable
     mesh, r, h = place_on_turntable(TriMesh.from_open3d(o3d.geometry.TriangleMesh.create_sphere(0.1, 60)))
     preset = with_overrides(load_preset("default"), **{"capture.resolution_percent": 30})
     geo = build_rig(r, h, *image_size(preset), preset["rig"])
@@ -168,7 +168,7 @@ def test_cut_flank_drop_applies_to_the_poses_of_a_merge_only():
     from turntable_scanner.core.presets import load_preset, with_overrides
     from turntable_scanner.core.rig_geometry import build_rig
     from turntable_scanner.core.scan_format import Frame, Scan
-    from turntable_scanner.core.simulate import image_size
+    from turntable_scanner.core.rig_geometry import image_size
     preset = with_overrides(load_preset("default"), **{"capture.resolution_percent": 10})
     assert preset["reconstruct"]["cut_flank_drop"] > 0
     w, h = image_size(preset)

@@ -136,7 +136,7 @@ def test_supersampled_analytic_frames_keep_the_stripe_centre_and_widen_thin_runs
     from turntable_scanner.core.raycast_render import RaycastRenderer, RaycastSettings
     from turntable_scanner.core.rig_geometry import build_rig
     from turntable_scanner.core.scan_format import Frame, Scan
-    from turntable_scanner.core.simulate import image_size, place_on_turntable
+    from turntable_scanner.core.rig_geometry import image_size, place_on_turntable
     mesh, r, h = place_on_turntable(TriMesh.from_open3d(o3d.geometry.TriangleMesh.create_sphere(0.1, 40)))
     preset = with_overrides(load_preset("default"), **{"capture.resolution_percent": 15})
     geo = build_rig(r, h, *image_size(preset), preset["rig"])

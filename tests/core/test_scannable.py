@@ -23,7 +23,7 @@ def boxes(*specs):
 
 
 def rig_scan(mesh, frames=90):
-    from turntable_scanner.core.simulate import place_on_turntable
+    from turntable_scanner.core.rig_geometry import place_on_turntable
     _, r, h = place_on_turntable(mesh)
     geo = build_rig(r, h, 320, 180, {})
     return Scan(camera=geo.camera, lasers=[geo.laser], turntable=geo.turntable, frames=turntable_frames(frames)[0],

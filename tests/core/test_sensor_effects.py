@@ -119,7 +119,7 @@ def test_8bit_frames_decode_and_the_stripe_is_found(tmp_path, fmt, quality, rms,
 
 
 def test_effects_off_write_the_same_bytes_as_before(tmp_path):
-    from turntable_scanner.core.simulate import write_frame
+    from turntable_scanner.core.images import write_frame
     img = synthetic_stripe_image(np.full(20, 50.0), width=100, noise=2 / 255)
     fx = effects_from_preset(load_preset("default"))
     assert not fx.active and fx.suffix == ".tif" and fx.encoding == "linear"
