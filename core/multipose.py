@@ -1,10 +1,22 @@
 """Reconstruction of a multi-pose scan: a cloud per pose, registered into the first pose's frame,
 validated, merged, meshed once, evaluated on the scannable surface (pipeline.reconstruct calls it
-when a result directory holds several scan_NN/)."""
+when a result directory holds several scan_NN/).
+
+A pose's cleaned cloud can be made on its own (reconstruct_pose, `reconstruct DIR --pose K`: the
+per-pose task of a spread reconstruction, core.distribute) into scan_NN/pose_cloud.npz; the merge
+reuses it where its inputs (scan.json, the frames' sizes and times, the reconstruct settings) are
+the ones it was made from, and makes it itself otherwise, with the same functions either way.
+"""
 
 from __future__ import annotations
 
+import hashlib
+import io
+import json
+import os
+import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +32,9 @@ from .scan_format import load_scan
 from .timing import StageTimer
 
 MODES = SCHEMA["reconstruct"]["registration"][1]  # report2020: the 2020 report's Open3D registration, unvalidated
+POSE_CLOUD = "pose_cloud.npz"  # in scan_NN/: that pose's cleaned cloud, from a per-pose task
+POSE_CLOUD_VERSION = 1
+_CLOUD_FIELDS = ("points", "viewpoints", "confidence", "laser_id", "frame", "row", "cut")
 
 
 class MergedGap:
@@ -58,12 +73,41 @@ def nominal_prior(scans) -> list | None:
     return [nominal_transform(r, rots[0]) for r in rots]
 
 
-def clean_pose(scan, raw, settings: dict, skip: int):
-    """Filter, normals and two-laser self-calibration of one pose's raw cloud, its local sampling gap
-    and its stripe support points (the single-pose steps of core.pipeline), with their stage times
-    and the self-calibration's report (None when it did not run)."""
+@dataclass
+class CleanedPose:
+    """One pose's cloud, ready for registration: filtered, with normals, the two lasers
+    self-calibrated; its local sampling gap, its stripe support points (None: none), its point
+    counts, the self-calibration's report (None: it did not run), its frame checks
+    (FrameChecks.summary) and the stage times it took."""
+    cloud: object
+    normals: np.ndarray
+    gap: object
+    support: tuple | None
+    counts: dict
+    selfcal: dict | None
+    frames_done: int
+    checks: dict
+    seconds: dict
+
+
+def _read_pose(scan_dir, scan, settings: dict, layouts: dict, progress_stream=None):
+    """A pose's frames from disk, detected and triangulated: its CloudBuilder and raw cloud."""
     from . import pipeline as pl
-    part = StageTimer()
+    b = pl.CloudBuilder(scan, settings, StageTimer(), layouts, merge=True)
+    frames = scan.frames[:: int(settings.get("image_skip", 1))]
+    b.read_and_add_all(frames, Progress(len(frames), f"{scan_dir.name} frame", progress_stream,
+                                        every=max(1, len(frames) // 10)))
+    raw = b.cloud()
+    if len(raw) == 0:
+        raise InputError(f"no laser stripe found in any of {b.frames_done} frames", scan_dir)
+    return b, raw
+
+
+def _cleaned(builder, scan, raw, settings: dict, skip: int) -> CleanedPose:
+    """Filter, normals and two-laser self-calibration of one pose's raw cloud, its local sampling gap
+    and its stripe support points (the single-pose steps of core.pipeline)."""
+    from . import pipeline as pl
+    part = builder.timer
     with part.stage("filter"):
         scale, link = pl.sampling_distances(raw, scan, skip)
         c, n_counts = pl.clean_cloud(raw, settings, scale, link)
@@ -76,7 +120,83 @@ def clean_pose(scan, raw, settings: dict, skip: int):
     gap = pl.LocalGap(scan, along, pl.frame_step_rad(scan, skip), pl.fill_spacing(c.points, along, settings))
     with part.stage("filter"):
         support = pl.stripe_support(c.points, c.frame, c.cut, nrm, gap.along, link, settings)
-    return c, nrm, gap, support, n_counts, part, selfcal
+    return CleanedPose(c, nrm, gap, support, {"detected": builder.points_detected, **n_counts}, selfcal or None,
+                       builder.frames_done, builder.checks.summary(scan), dict(part.seconds))
+
+
+def pose_key(scan_dir, scan, settings: dict) -> str:
+    """What a pose's cleaned cloud is made from: its scan.json, each frame it reads (name, size,
+    modification time) and the reconstruct settings."""
+    from .scan_format import SCAN_JSON
+    h = hashlib.sha256(f"{POSE_CLOUD_VERSION}\n".encode())
+    h.update(json.dumps(settings, sort_keys=True).encode())
+    h.update((Path(scan_dir) / SCAN_JSON).read_bytes())
+    for f in [*scan.frames[:: int(settings.get("image_skip", 1))], *scan.laser_off]:
+        path = scan.frame_path(f)
+        st = path.stat() if path.exists() else None
+        h.update(f"{path.name} {st.st_size if st else -1} {st.st_mtime_ns if st else -1}\n".encode())
+    return h.hexdigest()
+
+
+def save_pose_cloud(scan_dir, scan, settings: dict, pose: CleanedPose) -> Path:
+    """scan_NN/pose_cloud.npz, written through a temporary file and renamed."""
+    meta = {"key": pose_key(scan_dir, scan, settings), "counts": pose.counts, "selfcal": pose.selfcal,
+            "frames_done": pose.frames_done, "checks": pose.checks, "seconds": pose.seconds,
+            "along": pose.gap.along, "fill": pose.gap.fill}
+    arrays = {f"cloud_{n}": getattr(pose.cloud, n) for n in _CLOUD_FIELDS}
+    arrays["normals"] = pose.normals
+    if pose.support is not None:
+        arrays["support_points"], arrays["support_normals"] = pose.support
+    buf = io.BytesIO()
+    np.savez(buf, meta=np.array(json.dumps(meta)), **arrays)
+    path = Path(scan_dir) / POSE_CLOUD
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    tmp.write_bytes(buf.getvalue())
+    os.replace(tmp, path)
+    return path
+
+
+def load_pose_cloud(scan_dir, scan, settings: dict) -> CleanedPose | None:
+    """scan_NN/pose_cloud.npz when it was made from these inputs (pose_key); None otherwise (none
+    there, another scan's, frames changed since, other settings, unreadable)."""
+    from . import pipeline as pl
+    path = Path(scan_dir) / POSE_CLOUD
+    if not path.is_file():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"]))
+            if meta.get("key") != pose_key(scan_dir, scan, settings):
+                return None
+            arrays = {k: z[k] for k in z.files}
+    except (OSError, ValueError, KeyError):  # a torn or foreign file: made again
+        return None
+    cloud = pl.Cloud(*(arrays[f"cloud_{n}"] for n in _CLOUD_FIELDS))
+    support = (arrays["support_points"], arrays["support_normals"]) if "support_points" in arrays else None
+    gap = pl.LocalGap(scan, meta["along"], pl.frame_step_rad(scan, int(settings.get("image_skip", 1))), meta["fill"])
+    return CleanedPose(cloud, arrays["normals"], gap, support, meta["counts"], meta["selfcal"], meta["frames_done"],
+                       meta["checks"], meta["seconds"])
+
+
+def reconstruct_pose(source, pose: int, preset: dict, progress_stream=None) -> Path:
+    """The per-pose task (`reconstruct DIR --pose K`): pose K's cleaned cloud into its
+    scan_NN/pose_cloud.npz, as the merge (reconstruct_poses) makes it; kept when it is already
+    there from the same inputs. Returns its path."""
+    from .pipeline import find_scans
+    from .validate import check_frames, check_truth_fits
+    scan_dirs = find_scans(source)
+    if not 0 <= pose < len(scan_dirs) or len(scan_dirs) < 2:
+        raise InputError(f"pose {pose}: the per-pose reconstruction is for a scan of several poses, and this one "
+                         f"has {len(scan_dirs)} pose(s); expected 0 <= K < {len(scan_dirs)}", source, "--pose")
+    d = scan_dirs[pose]
+    scan = load_scan(d)
+    settings = preset["reconstruct"]
+    layouts = check_frames(scan)
+    check_truth_fits(scan)
+    if load_pose_cloud(d, scan, settings) is None:
+        builder, raw = _read_pose(d, scan, settings, layouts, progress_stream)
+        save_pose_cloud(d, scan, settings, _cleaned(builder, scan, raw, settings, int(settings.get("image_skip", 1))))
+    return d / POSE_CLOUD
 
 
 def reconstruct_poses(scan_dirs, preset: dict, out_dir, truth_path=None, progress_stream=None,
@@ -103,32 +223,28 @@ def reconstruct_poses(scan_dirs, preset: dict, out_dir, truth_path=None, progres
     out_dir.mkdir(parents=True, exist_ok=True)
     skip = int(settings.get("image_skip", 1))
 
-    from concurrent.futures import ThreadPoolExecutor
-    builders = [pl.CloudBuilder(scan, settings, timer, layouts, merge=True) for scan in scans]
+    from concurrent.futures import Future, ThreadPoolExecutor
     with ThreadPoolExecutor(max_workers=1) as post:
-        cleaned = []
-        for k, (d, scan) in enumerate(zip(scan_dirs, scans)):
-            b = builders[k]
-            frames = scan.frames[::skip]
-            b.read_and_add_all(frames, Progress(len(frames), f"{d.name} frame", progress_stream, every=max(1, len(frames) // 10)))
-            raw = b.cloud()
-            if len(raw) == 0:
-                raise InputError(f"no laser stripe found in any of {b.frames_done} frames", d)
-            cleaned.append(post.submit(clean_pose, scan, raw, settings, skip))  # while the next pose's frames are read
+        pending = []
+        for d, scan in zip(scan_dirs, scans):
+            done = load_pose_cloud(d, scan, settings)  # a per-pose task's (core.distribute), when its inputs are these
+            if done is not None:
+                print(f"{d.name}: cleaned cloud reused from {d.name}/{POSE_CLOUD} (made from these frames and settings)",
+                      file=progress_stream or sys.stderr)
+                pending.append(Future())
+                pending[-1].set_result(done)
+                continue
+            builder, raw = _read_pose(d, scan, settings, layouts, progress_stream)
+            pending.append(post.submit(_cleaned, builder, scan, raw, settings, skip))  # while the next pose's frames are read
         with timer.stage("wait"):
-            results = [f.result() for f in cleaned]
-    clouds, normals, gaps, counts, supports = [], [], [], [], []
-    selfcal = [{"scan": d.name, **r[-1]} for d, r in zip(scan_dirs, results) if r[-1]]
+            results = [f.result() for f in pending]
+    selfcal = [{"scan": d.name, **r.selfcal} for d, r in zip(scan_dirs, results) if r.selfcal]
     extra = {**({"self_calibration": selfcal} if selfcal else {}), **(extra or {})}
-    for b, (c, nrm, gap, support, n_counts, part, _) in zip(builders, results):  # stage times summed over the poses
-        n_counts = {"detected": b.points_detected, **n_counts}
-        for name, seconds in part.seconds.items():
+    for r in results:  # stage times summed over the poses
+        for name, seconds in r.seconds.items():
             timer.add(name, seconds)
-        clouds.append(c)
-        normals.append(nrm)
-        gaps.append(gap)
-        supports.append(support)
-        counts.append(n_counts)
+    clouds, normals, gaps = [r.cloud for r in results], [r.normals for r in results], [r.gap for r in results]
+    counts, supports = [r.counts for r in results], [r.support for r in results]
 
     with timer.stage("register"):
         prior = nominal_prior(scans) if opts["mode"] == "nominal" else None
@@ -187,11 +303,11 @@ def reconstruct_poses(scan_dirs, preset: dict, out_dir, truth_path=None, progres
                    np.concatenate([np.full(len(supports[k][0]), k, np.int16) for k in keep]))
     with OutputSet(out_dir) as staged:  # all result files move in together, or none
         return _mesh_and_report(staged.dir, out_dir, pts, nrm, attrs, pose_id, keep, aligns, gaps, scans, scan_dirs,
-                                builders, counts, preset, settings, timer, t_start, until, truth_path,
+                                results, counts, preset, settings, timer, t_start, until, truth_path,
                                 registration_report, extra, support)
 
 
-def _mesh_and_report(stage_dir, out_dir, pts, nrm, attrs, pose_id, keep, aligns, gaps, scans, scan_dirs, builders,
+def _mesh_and_report(stage_dir, out_dir, pts, nrm, attrs, pose_id, keep, aligns, gaps, scans, scan_dirs, poses,
                      counts, preset, settings, timer, t_start, until, truth_path, registration_report, extra,
                      support=None):
     from . import pipeline as pl
@@ -223,13 +339,13 @@ def _mesh_and_report(stage_dir, out_dir, pts, nrm, attrs, pose_id, keep, aligns,
             raise InputError(f"the mesher '{settings.get('mesher')}' produced no triangles from {len(pts)} points", out_dir)
         with timer.stage("write"):
             outputs.update(pl.write_meshes(mesh, stage_dir))
-    report = pl._report(scans[0], scan_dirs[0], out_dir, preset, builders[0], counts[0], None, mesh, timer,
+    report = pl._report(scans[0], scan_dirs[0], out_dir, preset, poses[0], counts[0], None, mesh, timer,
                         time.perf_counter() - t_start, outputs)
-    report["scans"] = [{**pl.scan_entry(d, s, b, out_dir), "pose": (s.source or {}).get("pose")}
-                       for d, s, b in zip(scan_dirs, scans, builders)]
+    report["scans"] = [{**pl.scan_entry(d, s, p, out_dir), "pose": (s.source or {}).get("pose")}
+                       for d, s, p in zip(scan_dirs, scans, poses)]
     report["points"] = {"per_pose": counts, "merged": int(len(pts))}
     report["registration"] = registration_report
-    report["checks"] = _merged_checks(builders, scans, scan_dirs)
+    report["checks"] = _merged_checks([p.checks for p in poses], scan_dirs)
     report.update(extra or {})
     if mesh is None:
         pl.write_json_atomic(stage_dir / "report.json", report)
@@ -237,11 +353,11 @@ def _mesh_and_report(stage_dir, out_dir, pts, nrm, attrs, pose_id, keep, aligns,
     return pl.finish(mesh, pl.resolve_truth(truth_path, out_dir, scans[0]), report, stage_dir, timer, scans=scans)
 
 
-def _merged_checks(builders, scans, scan_dirs) -> dict:
-    """The per-frame content checks of every pose, in one `checks` section (flags name the pose)."""
+def _merged_checks(summaries, scan_dirs) -> dict:
+    """The per-frame content checks of every pose (FrameChecks.summary), in one `checks` section
+    (flags name the pose)."""
     merged = {"frames": [], "flags": []}
-    for b, s, d in zip(builders, scans, scan_dirs):
-        part = b.checks.summary(s)
+    for part, d in zip(summaries, scan_dirs):
         merged["frames"] += [{**p, "scan": d.name} for p in part.get("frames", [])]
         merged["flags"] += [f"{d.name}: {f}" for f in part.get("flags", [])]
         for k, v in part.items():
