@@ -35,6 +35,8 @@ from ..core.timing import StageTimer
 from ..core.validate import MAX_FACES, check_mesh_file, inspect_mesh, remove_stale_temporaries
 from . import rig as rigmod
 
+CHUNK_DIR = "chunks"  # in scan_NN/: what each chunk task of a spread scan rendered (steps_A-B.json)
+
 
 class ScanJob:
     """One pose of one object: rig built, scan.json written, frames rendered by step()."""
@@ -82,6 +84,9 @@ class ScanJob:
         self.steps = chunk_steps(steps, n)
         if not self.chunk:  # a chunk leaves other processes' temporaries alone
             remove_stale_temporaries(self.scan_dir / FRAME_DIR)
+        elif not self.steps:  # the prepare of a spread scan: the chunks of an earlier run recorded nothing of this one
+            for old in (self.scan_dir / CHUNK_DIR).glob("steps_*.json"):
+                old.unlink(missing_ok=True)
         self.out_dir.mkdir(parents=True, exist_ok=True)
         (self.scan_dir / FRAME_DIR).mkdir(parents=True, exist_ok=True)
         if pose_index == 0 and not (self.chunk and (self.out_dir / "truth.ply").exists()):
@@ -179,7 +184,18 @@ class ScanJob:
             note = "on disk"
         self.index += 1
         self.progress.step(note)
+        if self.chunk and self.done:
+            self._record_chunk()
         return not self.done
+
+    def _record_chunk(self) -> None:
+        """What this chunk rendered, in scan_NN/chunks/steps_A-B.json: the merge's report counts the
+        frames as the chunks rendered them (capture_summary), not as it found them on disk."""
+        from ..core.scan_format import write_json_atomic
+        (self.scan_dir / CHUNK_DIR).mkdir(exist_ok=True)
+        write_json_atomic(self.scan_dir / CHUNK_DIR / f"steps_{self.steps.start:04d}-{self.steps.stop:04d}.json",
+                          {"steps": [self.steps.start, self.steps.stop], "rendered": self.rendered,
+                           "reused": self.reused, "render_seconds": self.render_seconds})
 
     def run(self) -> None:
         while self.step():
@@ -312,21 +328,34 @@ class ObjectScan:
 def capture_summary(jobs, engine: str) -> dict:
     """report.json `capture`: frames rendered and reused, and the render time apart from the
     first frame this process rendered, which includes Eevee's shader compilation (paid once per
-    process: each pose's own first frame shows whether a later pose paid it again)."""
-    secs = [s for j in jobs for s in j.render_seconds]
+    process: each pose's own first frame shows whether a later pose paid it again). After a spread
+    scan (`--jobs`, `--scheduler`), the frames the chunk tasks rendered count as rendered, with
+    their times (scan_NN/chunks/), though this process found them on disk."""
+    counts = [_job_counts(j) for j in jobs]
+    secs = [s for _, _, js in counts for s in js]
     rest = secs[1:] or secs
     per_frame = float(np.median(rest)) if rest else None
-    out = {"engine": engine, "frames_rendered": sum(j.rendered for j in jobs), "frames_reused": sum(j.reused for j in jobs),
+    out = {"engine": engine, "frames_rendered": sum(c[0] for c in counts), "frames_reused": sum(c[1] for c in counts),
            "first_frame_s": round(secs[0], 3) if secs else None,
            "seconds_per_frame": round(float(np.mean(rest)), 3) if rest else None,
            "shader_compile_s": round(max(0.0, secs[0] - per_frame), 3) if len(secs) > 1 else None,
            "render_total_s": round(float(np.sum(secs)), 3)}
     if len(jobs) > 1:
-        out["poses"] = [{"scan": j.scan_dir.name, "frames_rendered": j.rendered, "frames_reused": j.reused,
-                         "first_frame_s": round(j.render_seconds[0], 3) if j.render_seconds else None,
-                         "seconds_per_frame": round(float(np.mean(j.render_seconds[1:] or j.render_seconds)), 3)
-                         if j.render_seconds else None} for j in jobs]
+        out["poses"] = [{"scan": j.scan_dir.name, "frames_rendered": r, "frames_reused": u,
+                         "first_frame_s": round(js[0], 3) if js else None,
+                         "seconds_per_frame": round(float(np.mean(js[1:] or js)), 3) if js else None}
+                        for j, (r, u, js) in zip(jobs, counts)]
     return out
+
+
+def _job_counts(job) -> tuple[int, int, list]:
+    """A pose's frames rendered, reused and render times: this process's, with the frames it
+    reused that a chunk task rendered (its record in scan_NN/chunks/) counted as rendered."""
+    import json
+    records = [json.loads(p.read_text()) for p in sorted((job.scan_dir / CHUNK_DIR).glob("steps_*.json"))]
+    by_chunks = min(job.reused, sum(int(r["rendered"]) for r in records))
+    return (job.rendered + by_chunks, job.reused - by_chunks,
+            [s for r in records for s in r["render_seconds"]] + list(job.render_seconds))
 
 
 FRAME_DATETIME = "2000:01:01 00:00:00"
