@@ -72,8 +72,12 @@ def build_parser() -> argparse.ArgumentParser:
     _spread_flags(s)
 
     r = sub.add_parser("reconstruct", help="reconstruct from the frames already in a scan or result directory")
-    r.add_argument("dir", metavar="DIR", type=Path, help="a scan directory (scan.json) or a result directory (scan_NN/)")
-    r.add_argument("--out", type=Path, help="where to write cloud, mesh and report (default: DIR)")
+    r.add_argument("dir", metavar="DIR", type=Path, nargs="+",
+                   help="a scan directory (scan.json) or a result directory (scan_NN/); several, or a folder of result "
+                        "directories (a scan batch's --out), make a batch: each reconstructed, and a summary")
+    r.add_argument("--out", type=Path, help="where to write cloud, mesh and report (default: DIR); for a batch, one "
+                                            "folder per object and the summary (default: each in place, the summary "
+                                            "in the batch folder)")
     r.add_argument("--preset", default="default", help="preset whose reconstruct settings to use")
     r.add_argument("--truth", type=Path, help="ground-truth mesh (default: DIR/truth.ply when present)")
     r.add_argument("--until", choices=("cloud", "mesh"), default="mesh",
@@ -81,6 +85,10 @@ def build_parser() -> argparse.ArgumentParser:
     _registration_flags(r)
     _self_calibration_flag(r)
     _reconstruct_flags(r)
+    g = _cluster_flags(r)
+    g.add_argument("--pose", type=int, metavar="K",
+                   help="a per-pose task: only pose K's cleaned cloud, into DIR/scan_NN/pose_cloud.npz (a "
+                        "reconstruction of DIR reuses it while its frames and settings are the same)")
 
     m = sub.add_parser("mesh", help="mesh a point cloud (PLY/PCD with normals) and evaluate it")
     m.add_argument("cloud", metavar="CLOUD", type=Path, help="cloud.ply or cloud.pcd (as written by reconstruct)")
@@ -152,9 +160,13 @@ def build_parser() -> argparse.ArgumentParser:
     im.add_argument("--preset", default="default", help="preset whose reconstruct settings to use")
     im.add_argument("--truth", type=Path, help="ground-truth mesh to evaluate against (in metres, turntable frame)")
     im.add_argument("--no-reconstruct", action="store_true", help="only write scan_NN/scan.json")
+    im.add_argument("--batch", action="store_true",
+                    help="each CAPTURE is one object (a batch): --out/NAME per capture (NAME: its folder's name), "
+                         "and a summary, as scan FOLDER")
     _registration_flags(im, default="global")
     _self_calibration_flag(im)
     _reconstruct_flags(im)
+    _cluster_flags(im)
 
     ex = sub.add_parser("export-scan", help="write a scan directory as a FabScanPi or Horus capture (frames + config)")
     ex.add_argument("scan_dir", metavar="SCAN_DIR", type=Path, help="a scan directory (scan.json) or a result holding scan_00/")
@@ -172,19 +184,26 @@ def _frame_range(text: str) -> range:
     return range(int(a), int(b))
 
 
-def _spread_flags(p):
-    g = p.add_argument_group("spreading a scan over processes and machines (README: Scaling out)")
+def _cluster_flags(p):
+    """--jobs, --scheduler and TLS: the command's work as tasks (core.distribute); the group."""
+    g = p.add_argument_group("spreading the work over processes and machines (README: Scaling out)")
     g.add_argument("--jobs", type=int, default=1, metavar="N",
-                   help="render with N processes on this machine (each its own Blender), in chunks of frames")
+                   help="run the tasks (chunks of frames, each pose's cloud, each object's merge) with N processes on "
+                        "this machine, each its own Blender")
     g.add_argument("--scheduler", metavar="ADDRESS",
-                   help="run the chunks, reconstructions and merges as tasks on a Dask cluster: tcp://HOST:8786, "
-                        "tls://HOST:8786 (with --tls-*), or local:N (N worker processes on 127.0.0.1); --out must "
-                        "be a folder every worker can reach at the same path")
-    g.add_argument("--chunk-frames", type=int, metavar="N",
-                   help="turntable steps per chunk (default: the steps / --jobs; 50 on a cluster)")
+                   help="run the chunks, per-pose reconstructions and merges as tasks on a Dask cluster: "
+                        "tcp://HOST:8786, tls://HOST:8786 (with --tls-*), or local:N (N worker processes on "
+                        "127.0.0.1); --out (and the inputs) must be at the same path on every worker")
     g.add_argument("--tls-ca-file", type=Path, metavar="PEM", help="CA certificate of the cluster (tls://)")
     g.add_argument("--tls-cert", type=Path, metavar="PEM", help="this client's certificate (tls://)")
     g.add_argument("--tls-key", type=Path, metavar="PEM", help="this client's private key (tls://)")
+    return g
+
+
+def _spread_flags(p):
+    g = _cluster_flags(p)
+    g.add_argument("--chunk-frames", type=int, metavar="N",
+                   help="turntable steps per chunk (default: the steps / --jobs; 50 on a cluster)")
     g.add_argument("--pose", type=int, metavar="K",
                    help="a chunk: render pose K only (0 = the first) and reconstruct nothing")
     g.add_argument("--frame-range", type=_frame_range, metavar="A:B",
@@ -196,16 +215,18 @@ def _spread_flags(p):
 SPREAD_ONLY = ("jobs", "scheduler", "chunk_frames", "tls_ca_file", "tls_cert", "tls_key", "pose", "frame_range")
 
 
-def _task_argv(parser, args) -> list[str]:
-    """The scan options of `args` as the command line of one task (core.distribute): every option
-    set, less the object, --out, --resume and the spreading options (the tasks get their own)."""
-    scan = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices["scan"]
+def _task_argv(parser, args, command: str = "scan") -> list[str]:
+    """`args` as the command line of one task of `command` (core.distribute): every option of
+    `command` that `args` sets (args may be another command's: a scan's options for its poses'
+    `reconstruct` tasks, import-scan's for `reconstruct`), less the inputs, --out, --resume, --csv
+    and the spreading options (the tasks get their own)."""
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices[command]
     argv = ["--debug"] if args.debug else []
-    argv.append("scan")
-    for action in scan._actions:
-        if not action.option_strings or action.dest in (*SPREAD_ONLY, "help", "out", "resume", "no_reconstruct"):
+    argv.append(command)
+    for action in sub._actions:
+        if not action.option_strings or action.dest in (*SPREAD_ONLY, "help", "out", "resume", "no_reconstruct", "csv"):
             continue
-        value = getattr(args, action.dest)
+        value = getattr(args, action.dest, None)
         if value is None or value is False or value == action.default:
             continue
         flag = next(o for o in action.option_strings if o.startswith("--"))
@@ -315,6 +336,8 @@ def _done(report: dict, out: Path, csv_path) -> int:
     for problem in (report.get("checks") or {}).get("frames", [])[:20]:
         print(f"turntable-scanner: warning: {problem['file']} (frame {problem['frame']}): {problem['problem']}: "
               f"found {problem['found']}; expected {problem['expected']}", file=sys.stderr)
+    if (report.get("laser_consistency") or {}).get("warning"):
+        print(f"turntable-scanner: warning: {report['laser_consistency']['warning']}", file=sys.stderr)
     for sc in report.get("self_calibration") or []:
         if sc.get("warning"):
             print(f"turntable-scanner: warning: {sc['scan']}: {sc['warning']}", file=sys.stderr)
@@ -334,12 +357,16 @@ def _scan(args) -> int:
     if chunk and (batch or spread):
         raise InputError("--pose and --frame-range render one chunk of one object's scan; expected one MESH and "
                          "no --jobs or --scheduler", None, "--pose/--frame-range")
-    if args.jobs < 1 or (args.chunk_frames is not None and args.chunk_frames < 1):
-        raise InputError("expected a number >= 1", None, "--jobs" if args.jobs < 1 else "--chunk-frames")
+    _check_spread(args)
     check_output_dir(args.out, folders, [s for _, s in objects if s.lower() != "suzanne"], batch, args.resume)
     preset = _preset(args)
     if spread:
-        return _spread(args, objects, batch, preset)
+        from ..core import distribute
+        steps = int(preset["capture"].get("frames", 400))
+        return _spread(args, objects, batch, args.out, lambda backend, jobs, on_done: distribute.spread_scan(
+            objects, args.out, batch, _task_argv(build_parser(), args), steps, backend,
+            args.chunk_frames or distribute.default_chunk_steps(steps, jobs), not args.no_reconstruct, sys.stderr,
+            on_done, _task_argv(build_parser(), args, "reconstruct")), args.no_reconstruct)
     if chunk:
         args.no_reconstruct = True
     from .capture import scan_file
@@ -373,12 +400,25 @@ def _batch_done(rows: list[dict], out: Path) -> int:
     return EXIT_OK if all(r["status"] == "ok" for r in rows) else EXIT_FLAGGED
 
 
-def _spread(args, objects, batch: bool, preset: dict) -> int:
-    """`scan --jobs N` / `--scheduler ADDRESS`: the scan as tasks (core.distribute), each the scan
-    command in a fresh process; the same results, summary and exit code as the one-process scan."""
+def _check_spread(args) -> bool:
+    """Whether --jobs or --scheduler spreads the command (core.distribute), its numbers checked."""
+    from ..core.errors import InputError
+    if args.jobs < 1 or (getattr(args, "chunk_frames", None) is not None and args.chunk_frames < 1):
+        raise InputError("expected a number >= 1", None, "--jobs" if args.jobs < 1 else "--chunk-frames")
+    spread = args.jobs != 1 or args.scheduler is not None
+    if spread and getattr(args, "csv", None):
+        raise InputError("the tasks of --jobs/--scheduler would append to one file at once; the batch's summary.csv "
+                         "has a row per object", args.csv, "--csv")
+    return spread
+
+
+def _spread(args, objects, batch: bool, out: Path, tasks, no_reconstruct: bool = False) -> int:
+    """`--jobs N` / `--scheduler ADDRESS` (scan, reconstruct, import-scan): the work as tasks
+    (core.distribute), each the project's command in a fresh process; the same results, summary and
+    exit code as the one-process command. `tasks(backend, jobs, on_done)` submits and runs them
+    (distribute.spread_scan, spread_reconstruct) and returns the objects."""
     from ..core import distribute
     from ..core.batch import result_row, row_line, write_summary
-    steps = int(preset["capture"].get("frames", 400))
     if args.scheduler is not None:
         security = distribute.dask_security(args.scheduler, args.tls_ca_file, args.tls_cert, args.tls_key)
         backend = distribute.DaskBackend(args.scheduler, security)
@@ -388,35 +428,37 @@ def _spread(args, objects, batch: bool, preset: dict) -> int:
                   "keep it on a private network or use tls:// (README: Scaling out)", file=sys.stderr)
     else:
         backend, jobs = distribute.LocalBackend(args.jobs, _task_prefix()), args.jobs
+    dashboard = getattr(backend, "dashboard", None)
     print(f"turntable-scanner: {len(objects)} object(s) on {backend.where}"
-          + (f"; dashboard {backend.dashboard}" if getattr(backend, "dashboard", None) else ""), file=sys.stderr)
-    rows, order = [], {name: i for i, (name, _) in enumerate(objects)}
+          + (f"; dashboard {dashboard}" if dashboard else ""), file=sys.stderr)
+    if dashboard is None and args.scheduler is not None:
+        print("turntable-scanner: the scheduler serves no dashboard (it needs bokeh: `make setup` installs it; "
+              "`dask scheduler --no-dashboard` turns it off)", file=sys.stderr)
+    rows, order = [], {name: i for i, (name, *_) in enumerate(objects)}
 
     def on_done(obj, finished):  # a batch's row and summary, as each object finishes
         if not batch:
             return
         report = None
         if obj.reason is None:
-            report = ({"scan_dir": str(obj.out / "scan_00")} if args.no_reconstruct
+            report = ({"scan_dir": str(obj.out / "scan_00")} if no_reconstruct
                       else json.loads((obj.out / "report.json").read_text()))
         row = result_row(obj.name, obj.spec, report, obj.reason, time.perf_counter() - obj.started)
         rows.append(row)
         rows.sort(key=lambda r: order[r["object"]])
         print(row_line(row), file=sys.stderr, flush=True)
-        if obj.reason is None and not args.no_reconstruct:
+        if obj.reason is None and not no_reconstruct:
             print(obj.result["stdout"], end="", flush=True)
-        write_summary(rows, args.out)
+        write_summary(rows, out)
 
     try:
-        objs = distribute.spread_scan(objects, args.out, batch, _task_argv(build_parser(), args), steps, backend,
-                                      args.chunk_frames or distribute.default_chunk_steps(steps, jobs),
-                                      not args.no_reconstruct, sys.stderr, on_done)
+        objs = tasks(backend, jobs, on_done)
     finally:
         backend.close()
     if batch:
-        return _batch_done(rows, args.out)
+        return _batch_done(rows, out)
     obj = objs[0]
-    if obj.result is not None and not args.no_reconstruct:
+    if obj.result is not None and not no_reconstruct:
         print(obj.result["stdout"], end="")
         for line in obj.result["stderr"].splitlines():
             if line.startswith(("turntable-scanner: warning", "turntable-scanner: flagged", "turntable-scanner: error",
@@ -425,10 +467,117 @@ def _spread(args, objects, batch: bool, preset: dict) -> int:
     if obj.reason is not None and obj.result is None:
         print(f"turntable-scanner: {obj.reason}", file=sys.stderr)
         return EXIT_INTERNAL
-    if args.no_reconstruct and obj.reason is None:
+    if no_reconstruct and obj.reason is None:
         print(f"Frames and scan.json in {obj.out / 'scan_00'}")
         return EXIT_OK
     return obj.result["rc"]
+
+
+def _reconstruct(args) -> int:
+    """`reconstruct DIR...`: one scan or result directory, or a batch (several, or a folder of
+    result directories) with a summary; `--pose K` the per-pose task; spread with --jobs/--scheduler."""
+    from ..core.batch import list_results, run_batch
+    from ..core.errors import InputError
+    from ..core.pipeline import reconstruct
+    from ..core.validate import check_output_dir
+    objects, batch, home = list_results(args.dir)
+    preset = _preset(args)
+    if args.pose is not None:
+        if batch:
+            raise InputError("--pose reconstructs one pose of one scan; expected one DIR", None, "--pose")
+        from ..core.multipose import reconstruct_pose
+        print(f"Pose {args.pose}'s cleaned cloud in {reconstruct_pose(args.dir[0], args.pose, preset, sys.stderr)}")
+        return EXIT_OK
+    spread = _check_spread(args)
+    if batch and args.out is None and home is None:
+        raise InputError("a batch of several DIRs writes one folder per object and a summary; expected --out", None,
+                         "--out")
+    out = args.out or home or Path(objects[0][1])
+    if out.is_dir() or args.out:
+        check_output_dir(out)
+    registration = _registration(args)
+
+    def one(spec, o):
+        return reconstruct(spec, preset, out_dir=o, truth_path=args.truth, until=args.until, registration=registration)
+
+    if spread:
+        from ..core import distribute
+        where = [(n, d, out / n if batch else out) for n, d in objects]
+        return _spread(args, objects, batch, out, lambda backend, jobs, on_done: distribute.spread_reconstruct(
+            where, _task_argv(build_parser(), _absolute_truth(args), "reconstruct"), backend, sys.stderr, on_done))
+    if not batch:
+        return _done(one(objects[0][1], args.out), out, args.csv)
+    return _batch_done(run_batch(objects, out, _printed(one, args.csv), sys.stderr), out)
+
+
+def _import(args) -> int:
+    """`import-scan CAPTURE...`: the captures of one object (its poses), or with --batch each capture
+    one object (--out/NAME) with a summary; spread with --jobs/--scheduler (the imports run here,
+    the reconstructions as tasks)."""
+    from ..core.batch import _unique, run_batch
+    from ..core.errors import InputError
+    from ..core.scanner_calibration import import_captures
+    from ..core.validate import check_output_dir
+    spread = _check_spread(args)
+    check_output_dir(args.out)
+    if args.batch and args.truth:
+        raise InputError("one ground truth for every object of a batch; expected --truth without --batch", args.truth,
+                         "--truth")
+    objects = [(Path(c).resolve().name, str(c)) for c in args.src] if args.batch else [(args.out.name, args.src)]
+    _unique([n for n, _ in objects], "CAPTURE")
+
+    def imported(src, out):
+        scans = import_captures([src] if args.batch else src, args.scanner, out, args.config)
+        for scan in scans if args.no_reconstruct else ():
+            print(f"scan.json in {scan.root}: {len(scans[0].frames)} frames, {len(scan.lasers)} laser(s)")
+        return scans
+
+    if args.no_reconstruct:
+        for _, src in objects:
+            imported(src, args.out / Path(src).resolve().name if args.batch else args.out)
+        return EXIT_OK
+    preset, registration = _preset(args), _registration(args)
+    if spread:
+        from ..core import distribute
+        if not args.batch:
+            imported(args.src, args.out)  # an input error here is the command's, as without --jobs
+        where = ([(n, c, args.out / n) for n, c in objects] if args.batch
+                 else [(objects[0][0], str(args.out), args.out)])
+
+        def prepare(obj):
+            if args.batch:
+                imported(obj.spec, obj.out)
+            return obj.out
+        return _spread(args, objects, args.batch, args.out,
+                       lambda backend, jobs, on_done: distribute.spread_reconstruct(
+                           where, _task_argv(build_parser(), _absolute_truth(args), "reconstruct"), backend,
+                           sys.stderr, on_done, prepare))
+
+    def one(src, out):
+        from ..core.pipeline import reconstruct
+        imported(src, out)
+        return reconstruct(out, preset, truth_path=args.truth, progress_stream=sys.stderr, registration=registration)
+
+    if not args.batch:
+        return _done(one(args.src, args.out), args.out, args.csv)
+    return _batch_done(run_batch(objects, args.out, _printed(one, args.csv), sys.stderr), args.out)
+
+
+def _printed(one, csv_path):
+    """A batch's object: its result, its summary lines printed as a batch scan prints them."""
+    def run_one(spec, o):
+        report = one(spec, o)
+        if csv_path:
+            from ..core.report import csv_row, write_csv
+            write_csv(csv_path, [csv_row(report)], append=True)
+        print(_summary(report, o))
+        return report
+    return run_one
+
+
+def _absolute_truth(args):
+    """args with --truth made absolute: a task runs in its worker's directory."""
+    return argparse.Namespace(**{**vars(args), "truth": args.truth.resolve() if args.truth else None})
 
 
 def _task_prefix() -> list[str] | None:
@@ -464,13 +613,7 @@ def run(argv) -> int:
                 write_json_atomic(args.json, acc)
             return EXIT_FLAGGED if not acc["passes_report_rule"] else EXIT_OK
         if args.command == "reconstruct":
-            from ..core.pipeline import reconstruct
-            from ..core.validate import check_output_dir
-            if args.out or args.dir.is_dir():
-                check_output_dir(args.out or args.dir)
-            report = reconstruct(args.dir, _preset(args), out_dir=args.out, truth_path=args.truth, until=args.until,
-                                 registration=_registration(args))
-            return _done(report, Path(args.out or args.dir), args.csv)
+            return _reconstruct(args)
         if args.command == "mesh":
             from ..core.pipeline import mesh_cloud
             from ..core.validate import check_output_dir
@@ -508,20 +651,7 @@ def run(argv) -> int:
             print(f"Written {args.out / 'renderers.json'}, {args.out / 'renderers.md'}")
             return EXIT_OK
         if args.command == "import-scan":
-            from ..core.scanner_calibration import import_captures
-            from ..core.validate import check_output_dir
-            check_output_dir(args.out)
-            scans = import_captures(args.src, args.scanner, args.out, args.config)
-            if args.no_reconstruct:
-                for scan in scans:
-                    print(f"scan.json in {scan.root}: {len(scan.frames)} frames, {len(scan.lasers)} laser(s)")
-                return EXIT_OK
-            from ..core.pipeline import reconstruct
-            report = reconstruct(args.out, _preset(args), truth_path=args.truth, progress_stream=sys.stderr,
-                                 registration=_registration(args))
-            if (report.get("laser_consistency") or {}).get("warning"):
-                print(f"turntable-scanner: warning: {report['laser_consistency']['warning']}", file=sys.stderr)
-            return _done(report, args.out, args.csv)
+            return _import(args)
         if args.command == "export-scan":
             from ..core import fabscan, horus
             from ..core.pipeline import find_scans

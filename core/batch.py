@@ -40,10 +40,42 @@ def list_objects(specs: list[str]) -> tuple[list[tuple[str, str]], list[Path], b
             items.append(spec)
     stems = [("suzanne" if s.lower() == "suzanne" else Path(s).stem) for s in items]
     names = [f"{st}_{Path(s).suffix.lstrip('.').lower()}" if stems.count(st) > 1 else st for st, s in zip(stems, items)]
+    _unique(names, "MESH")
+    return list(zip(names, items)), folders, bool(folders) or len(items) > 1
+
+
+def list_results(dirs) -> tuple[list[tuple[str, str]], bool, Path | None]:
+    """`reconstruct DIR...`: (name, directory) per object, whether this is a batch (several DIRs, or
+    a folder of result directories such as a scan batch's --out), and that folder when it is the
+    only input (a batch reconstructed in place writes its summary there). A DIR holding a scan
+    (scan.json or scan_NN/) is one object, named after it."""
+    from .pipeline import find_scans
+    items, home = [], None
+    for d in map(Path, dirs):
+        try:
+            find_scans(d)
+            items.append((d.name, str(d)))
+            continue
+        except InputError:
+            subs = sorted(p for p in d.iterdir() if p.is_dir() and not p.name.startswith(".")) if d.is_dir() else []
+            found = [p for p in subs if _holds_scan(p)]
+            if not found:
+                raise
+        items += [(p.name, str(p)) for p in found]
+        home = d if len(dirs) == 1 else None
+    _unique([n for n, _ in items], "DIR")
+    return items, len(items) > 1 or home is not None, home
+
+
+def _holds_scan(d: Path) -> bool:
+    from .scan_format import SCAN_JSON
+    return (d / SCAN_JSON).exists() or any(d.glob(f"scan_*/{SCAN_JSON}"))
+
+
+def _unique(names: list[str], what: str) -> None:
     if len(set(names)) != len(names):
         dup = sorted({n for n in names if names.count(n) > 1})
-        raise InputError(f"the same object is given twice: {dup}; expected each mesh once", None, "MESH")
-    return list(zip(names, items)), folders, bool(folders) or len(items) > 1
+        raise InputError(f"the same object is given twice: {dup}; expected each once", None, what)
 
 
 def run_batch(objects: list[tuple[str, str]], out_dir, scan_one, stream=None) -> list[dict]:

@@ -1,5 +1,6 @@
-"""Scans spread over processes and machines: a scan's frames in chunks, rendered by N local
-processes (`scan --jobs N`) or by the workers of a Dask cluster (`scan --scheduler ADDRESS`).
+"""Scans and reconstructions spread over processes and machines: a scan's frames in chunks, its
+poses' clouds and its merge, run by N local processes (`--jobs N`) or by the workers of a Dask
+cluster (`--scheduler ADDRESS`), for `scan`, `reconstruct` and `import-scan`.
 
 Every task is the project's own command, run in a fresh process (bpy is one per process and not for
 threads), and the result directory is the only thing tasks share (a network folder on a cluster):
@@ -7,16 +8,20 @@ threads), and the result directory is the only thing tasks share (a network fold
 - prepare: `scan MESH --out D --frame-range 0:0 --resume` checks the mesh, plans the poses, and
   writes `truth.ply` and every pose's `scan_NN/scan.json`, once;
 - chunk: `scan MESH --out D --pose K --frame-range A:B --resume` renders turntable steps A to B-1
-  of pose K (frames already on disk are reused, frames are written atomically);
-- reconstruct: `scan MESH --out D --resume`, once every chunk of the object is done: every frame
-  is on disk, so this is the one-process scan's reconstruction (per pose, then the merge of the
-  poses) and report, from the same bytes.
+  of pose K (frames already on disk are reused, frames are written atomically) and records what
+  it rendered in `scan_NN/chunks/`;
+- pose (several poses only): `reconstruct D --pose K`, once pose K's chunks are done: that pose's
+  cleaned cloud into `scan_NN/pose_cloud.npz` (core.multipose.reconstruct_pose);
+- merge: `scan MESH --out D --resume` (or `reconstruct D --out OUT`), once every pose is: the
+  one-process reconstruction, which reuses each pose's cloud (registration, merge, mesh, report),
+  or with one pose the whole reconstruction, from the same bytes.
 
-The client (this module, in the `scan` process) submits the prepares, then each object's chunks and
-its reconstruction as tasks that depend on those chunks, prints progress (objects and frames done,
-ETA), and writes the batch summary as objects finish (core.batch). A task whose process dies (a
-worker killed, out of memory) is retried, on another worker under Dask; a failing object fails its
-row only, as in the local batch.
+`reconstruct` and `import-scan` have no prepare (import-scan's import runs in the client) and no
+chunks: their poses' tasks and merges only. The client (this module, in the command's process)
+submits the tasks with their dependencies, prints progress (objects and frames done, ETA), and
+writes the batch summary as objects finish (core.batch). A task whose process dies (a worker
+killed, out of memory) is retried, on another worker under Dask; a failing object fails its row
+only, as in the local batch.
 """
 
 from __future__ import annotations
@@ -168,10 +173,16 @@ class DaskBackend:
 
     @property
     def dashboard(self) -> str | None:
+        """The scheduler's dashboard address when its page is the dashboard; None when it has none
+        or serves only Dask's "Dask needs bokeh" note (bokeh is missing on the scheduler's machine)."""
+        import urllib.request
         try:
-            return self.client.dashboard_link
-        except (KeyError, AttributeError):  # no dashboard: the scheduler lacks bokeh
+            link = self.client.dashboard_link
+            with urllib.request.urlopen(link, timeout=5) as page:  # noqa: S310 - the scheduler's own http(s) address
+                body = page.read(4096).decode("utf-8", "replace")
+        except (KeyError, AttributeError, OSError, ValueError):
             return None
+        return None if "needs bokeh" in body else link
 
     def submit(self, argv, after=(), key=None):
         return self.client.submit(run_task, list(argv), *after, key=key, retries=RETRIES, pure=False)
@@ -220,8 +231,9 @@ class _Object:
     path: str  # as the tasks get it (absolute)
     out: Path
     started: float = field(default_factory=time.perf_counter)
-    poses: int = 1
+    poses: int = 0  # known once prepared
     chunks_left: int = 0
+    merges: bool = True  # a merge task ends the object (False: render only, the chunks do)
     result: dict | None = None  # the task result that ended the object (its reconstruction, or the failure)
     reason: str | None = None  # why the object failed (None: it did not)
 
@@ -246,85 +258,147 @@ def _steps(n: int, per_chunk: int) -> list[range]:
     return [range(a, min(n, a + per_chunk)) for a in range(0, n, per_chunk)]
 
 
-def spread_scan(objects, out_dir, batch: bool, scan_argv: list[str], steps_per_pose: int, backend,
-                chunk_steps: int | None = None, reconstruct: bool = True,
-                stream=None, on_done=None) -> list[_Object]:
-    """Scan `objects` ((name, spec) pairs; into out_dir/NAME for a batch, out_dir for one) as tasks on
-    `backend`. `scan_argv`: the scan command's own options, passed to every task. `on_done(obj,
-    finished)` is called as each object finishes (the batch summary); returns the objects."""
-    out_dir = Path(out_dir)
-    stream = stream or sys.stderr
-    per_chunk = max(1, chunk_steps or steps_per_pose)
-    t0 = time.perf_counter()
-    objs = [_Object(i, name, spec, spec if spec.lower() == "suzanne" else str(Path(spec).resolve()),
-                    (out_dir / name if batch else out_dir).resolve()) for i, (name, spec) in enumerate(objects)]
-    finished: list[_Object] = []
-    frames = {"done": 0, "total": len(objs) * steps_per_pose}
-    tasks = {}
+class _Spread:
+    """The client's loop: tasks submitted to `backend` with their dependencies, progress lines,
+    and `on_done(obj, finished)` as each object finishes (its merge, or its failure)."""
 
-    def submit(kind, obj, extra, after=(), size=0):
-        argv = [*scan_argv, obj.path, "--out", str(obj.out), *extra]
-        f = backend.submit(argv, after, key=f"{kind}-{obj.name}-{uuid.uuid4().hex[:8]}")
-        tasks[f] = (kind, obj, size)
+    def __init__(self, objs, backend, stream, on_done, steps_per_pose: int = 0):
+        self.objs, self.backend, self.stream, self.on_done = objs, backend, stream or sys.stderr, on_done
+        self.t0 = time.perf_counter()
+        self.finished: list[_Object] = []
+        self.steps = steps_per_pose  # frames a pose: each object's are counted as one pose until its prepare says
+        self.frames = {"done": 0, "total": len(objs) * steps_per_pose}
+        self.tasks = {}
+
+    def submit(self, kind, obj, argv, after=(), size=0):
+        f = self.backend.submit(argv, after, key=f"{kind}-{obj.name}-{uuid.uuid4().hex[:8]}")
+        self.tasks[f] = (kind, obj, size)
         return f
 
-    def progress():
-        el = time.perf_counter() - t0
-        eta = ""
-        if frames["done"]:
-            left = el / frames["done"] * (frames["total"] - frames["done"])
-            eta = f", ETA {_clock(left)}"
-        print(f"[{_clock(el)}] objects {len(finished)}/{len(objs)} done, frames {frames['done']}/{frames['total']} "
-              f"rendered{eta}", file=stream, flush=True)
+    def graph(self, obj, chunks, pose_argv, merge_argv) -> None:
+        """One object's tasks: `chunks` ((pose, argv, steps) each), then, with several poses, each
+        pose's reconstruction (`pose_argv(k)`), after that pose's chunks only, then the merge
+        (`merge_argv`; None: render only), after every pose (with one pose: after every chunk)."""
+        by_pose = {}
+        for k, argv, size in chunks:
+            by_pose.setdefault(k, []).append(self.submit("chunk", obj, argv, size=size))
+        obj.chunks_left = len(chunks)
+        if merge_argv is None:
+            return
+        after = [f for fs in by_pose.values() for f in fs]
+        if obj.poses > 1:
+            after = [self.submit("pose", obj, pose_argv(k), after=by_pose.get(k, ())) for k in range(obj.poses)]
+        self.submit("merge", obj, merge_argv, after=after)
 
-    def finish(obj, result=None, reason=None):
+    def progress(self):
+        el = time.perf_counter() - self.t0
+        eta = ""
+        if self.frames["done"]:
+            eta = f", ETA {_clock(el / self.frames['done'] * (self.frames['total'] - self.frames['done']))}"
+        frames = f", frames {self.frames['done']}/{self.frames['total']} rendered{eta}" if self.frames["total"] else ""
+        print(f"[{_clock(el)}] objects {len(self.finished)}/{len(self.objs)} done{frames}", file=self.stream, flush=True)
+
+    def finish(self, obj, result=None, reason=None):
         obj.result, obj.reason = result, reason
-        finished.append(obj)
-        if on_done is not None:
-            on_done(obj, finished)
-        progress()
+        self.finished.append(obj)
+        if self.on_done is not None:
+            self.on_done(obj, self.finished)
+        self.progress()
+
+    def run(self, prepared=None) -> None:
+        """Until every task is done; `prepared(obj)` when an object's prepare task succeeded."""
+        try:
+            while self.tasks:
+                for f in self.backend.wait(list(self.tasks)):
+                    kind, obj, size = self.tasks.pop(f)
+                    exc = f.exception()
+                    result = None if exc is not None else f.result()
+                    reason = failure_reason(result, exc)
+                    if obj in self.finished:
+                        continue
+                    if kind == "prepare":
+                        if reason:
+                            self.frames["total"] -= self.steps
+                            self.finish(obj, result, reason)
+                        else:
+                            obj.poses = len(list(obj.out.glob("scan_*/scan.json")))
+                            self.frames["total"] += (obj.poses - 1) * self.steps
+                            prepared(obj)
+                    elif kind == "chunk":
+                        obj.chunks_left -= 1
+                        if not reason:
+                            self.frames["done"] += size
+                        if obj.merges:
+                            self.progress()
+                        elif reason or obj.chunks_left == 0:  # render only: done with its chunks
+                            self.finish(obj, result, reason)
+                    elif kind == "merge":
+                        self.finish(obj, result, reason)
+        finally:
+            for f in self.tasks:
+                f.cancel()
+
+
+def spread_scan(objects, out_dir, batch: bool, scan_argv: list[str], steps_per_pose: int, backend,
+                chunk_steps: int | None = None, reconstruct: bool = True,
+                stream=None, on_done=None, pose_argv: list[str] | None = None) -> list[_Object]:
+    """Scan `objects` ((name, spec) pairs; into out_dir/NAME for a batch, out_dir for one) as tasks on
+    `backend`: each object's prepare, its chunks, its poses' reconstructions, its merge.
+    `scan_argv`: the scan command's own options, passed to every scan task; `pose_argv`: the
+    reconstruct command's options that make the scan's reconstruct settings (a pose's task is
+    `reconstruct OUT --pose K`). `on_done(obj, finished)` is called as each object finishes (the
+    batch summary); returns the objects."""
+    out_dir = Path(out_dir)
+    per_chunk = max(1, chunk_steps or steps_per_pose)
+    objs = [_Object(i, name, spec, spec if spec.lower() == "suzanne" else str(Path(spec).resolve()),
+                    (out_dir / name if batch else out_dir).resolve(), merges=reconstruct)
+            for i, (name, spec) in enumerate(objects)]
+    run = _Spread(objs, backend, stream, on_done, steps_per_pose)
+
+    def scan(obj, *extra):
+        return [*scan_argv, obj.path, "--out", str(obj.out), *extra]
+
+    def prepared(obj):
+        chunks = [(k, scan(obj, "--pose", str(k), "--frame-range", f"{r.start}:{r.stop}", "--resume"), len(r))
+                  for k in range(obj.poses) for r in _steps(steps_per_pose, per_chunk)]
+        run.graph(obj, chunks, lambda k: [*(pose_argv or ["reconstruct"]), str(obj.out), "--pose", str(k)],
+                  scan(obj, "--resume") if reconstruct else None)
 
     for obj in objs:
         # always --resume: the client checked --out as the local batch does (empty, or --resume given), and a
         # prepare retried after its worker died finds what the killed run wrote and checks it, not refuses it
-        submit("prepare", obj, ["--frame-range", "0:0", "--resume"])
-    try:
-        while tasks:
-            for f in backend.wait(list(tasks)):
-                kind, obj, size = tasks.pop(f)
-                exc = f.exception()
-                result = None if exc is not None else f.result()
-                reason = failure_reason(result, exc)
-                if kind == "prepare":
-                    if reason:
-                        frames["total"] -= steps_per_pose
-                        finish(obj, result, reason)
-                        continue
-                    obj.poses = len(list(obj.out.glob("scan_*/scan.json")))
-                    frames["total"] += (obj.poses - 1) * steps_per_pose
-                    chunks = [submit("chunk", obj, ["--pose", str(k), "--frame-range", f"{r.start}:{r.stop}",
-                                                    "--resume"], size=len(r))
-                              for k in range(obj.poses) for r in _steps(steps_per_pose, per_chunk)]
-                    obj.chunks_left = len(chunks)
-                    if reconstruct:
-                        submit("reconstruct", obj, ["--resume"], after=chunks)
-                elif kind == "chunk":
-                    obj.chunks_left -= 1
-                    if not reason:
-                        frames["done"] += size
-                    if obj in finished:
-                        continue
-                    if reason and not reconstruct:
-                        finish(obj, result, reason)
-                    elif not reconstruct and obj.chunks_left == 0:
-                        finish(obj, result)
-                    else:
-                        progress()
-                elif kind == "reconstruct":
-                    finish(obj, result, reason)
-    finally:
-        for f in tasks:
-            f.cancel()
+        run.submit("prepare", obj, scan(obj, "--frame-range", "0:0", "--resume"))
+    run.run(prepared)
+    return objs
+
+
+def spread_reconstruct(objects, reconstruct_argv: list[str], backend, stream=None, on_done=None,
+                       prepare=None) -> list[_Object]:
+    """Reconstruct `objects` ((name, DIR, OUT) each: DIR a scan or result directory, OUT where its
+    results go) as tasks on `backend`: with several poses, each pose's
+    reconstruction (`reconstruct DIR --pose K`: scan_NN/pose_cloud.npz), then the merge
+    (`reconstruct DIR --out OUT`) after them; with one pose, the reconstruction alone.
+    `reconstruct_argv`: the reconstruct command's options. `prepare(obj)`, in this process before
+    an object's tasks: its result directory (import-scan's import; an InputError fails the object
+    as the local batch's does); returns the objects."""
+    from .errors import InputError
+    from .pipeline import find_scans
+    objs = [_Object(i, name, spec, str(Path(spec).resolve()), Path(out).resolve())
+            for i, (name, spec, out) in enumerate(objects)]
+    run = _Spread(objs, backend, stream, on_done)
+    for obj in objs:
+        try:
+            src = Path(prepare(obj) if prepare is not None else obj.path)
+            obj.poses = len(find_scans(src))
+        except InputError as exc:
+            run.finish(obj, None, f"input error: {exc}")
+            continue
+        except Exception as exc:  # noqa: BLE001 - one object's internal error fails its row only
+            run.finish(obj, None, failure_reason(None, exc))
+            continue
+        run.graph(obj, [], lambda k, src=src: [*reconstruct_argv, str(src), "--pose", str(k)],
+                  [*reconstruct_argv, str(src), "--out", str(obj.out)])
+    run.run()
     return objs
 
 
