@@ -1,5 +1,7 @@
 """Scans spread over processes (`scan --jobs N`) and over a Dask cluster (`scan --scheduler`): the
-same frames, clouds, meshes and report numbers as one process, a killed worker included, and TLS."""
+same frames, clouds, meshes and report numbers as one process, a killed worker included, and TLS;
+each pose's cloud its own task, reused by the merge; `reconstruct` and `import-scan` of several
+scans spread the same way; the capture counts of a spread Blender scan."""
 
 from __future__ import annotations
 
@@ -22,6 +24,7 @@ MESHES = Path(__file__).parents[1] / "data" / "meshes"
 # three of the shared meshes (the smallest); tiny captures with the analytic renderer
 OBJECTS = ("bust_demosthenes_lowres.ply", "figurine_owl_ggg.ply", "vase_blackVase_ggg.ply")
 TINY = ["--preset", "quick", "--frames", "24", "--resolution", "10", "--engine", "raycast"]
+BATCH = [*TINY, "--frames", "16", "--poses", "2"]  # the collection's: each object's poses are tasks of their own
 NOT_COMPARED = ("created", "timings_s", "truth")  # wall-clock time, measured durations, this run's absolute path
 COMPARED = ("truth.ply", "cloud.ply", "cloud.pcd", "mesh.ply", "mesh.obj", "mesh.stl")
 
@@ -67,6 +70,38 @@ def test_jobs_2_gives_the_frames_and_mesh_of_jobs_1(tmp_path, capsys):
     assert rc1 == rc2 and rc1 in (cli.EXIT_OK, cli.EXIT_FLAGGED), err
     assert "2 local processes" in err and "frames 32/32 rendered" in err and "ETA" in err
     _assert_same_object(tmp_path / "one", tmp_path / "two")
+    two = tmp_path / "two"
+    assert sorted(p.relative_to(two).as_posix() for p in two.glob("scan_*/pose_cloud.npz")) == \
+        ["scan_00/pose_cloud.npz", "scan_01/pose_cloud.npz"]  # the per-pose tasks'
+    assert not list((tmp_path / "one").glob("scan_*/pose_cloud.npz"))  # one process keeps its clouds in memory
+
+
+def test_the_merge_reuses_each_poses_cloud_while_its_inputs_are_unchanged(tmp_path, capsys, monkeypatch):
+    """Each pose's task (`reconstruct OUT --pose K`) writes the cloud the merge would make itself:
+    reconstructing from those files alone (reading frames forbidden) gives the one-process files;
+    a frame written again since (another modification time) makes that pose's cloud stale."""
+    from turntable_scanner.core import multipose
+    mesh = str(MESHES / OBJECTS[0])
+    args = [mesh, *TINY, "--frames", "16", "--up", "+Y", "--poses", "2"]
+    assert cli.run(["scan", *args, "--out", str(tmp_path / "one")]) in (cli.EXIT_OK, cli.EXIT_FLAGGED)
+    out = tmp_path / "poses"
+    assert cli.run(["scan", *args, "--out", str(out), "--no-reconstruct"]) == cli.EXIT_OK
+    for k in (0, 1):
+        assert cli.run(["reconstruct", str(out), "--pose", str(k), "--preset", "quick"]) == cli.EXIT_OK
+    capsys.readouterr()
+
+    def no_frames(*a, **k):
+        raise AssertionError("read the frames of a pose whose cloud is on disk")
+    monkeypatch.setattr(multipose, "_read_pose", no_frames)
+    rc = cli.run(["scan", *args, "--out", str(out), "--resume"])
+    assert rc in (cli.EXIT_OK, cli.EXIT_FLAGGED), capsys.readouterr().err
+    assert "scan_01: cleaned cloud reused from scan_01/pose_cloud.npz" in capsys.readouterr().err
+    _assert_same_object(tmp_path / "one", out)
+    frame = sorted((out / "scan_01" / "frames").iterdir())[3]
+    os.utime(frame, ns=(frame.stat().st_atime_ns, frame.stat().st_mtime_ns + 10**9))
+    assert cli.run(["reconstruct", str(out), "--preset", "quick"]) == cli.EXIT_INTERNAL
+    assert "read the frames of a pose" in capsys.readouterr().err
+    assert cli.run(["reconstruct", str(out), "--pose", "2"]) == cli.EXIT_INPUT
 
 
 @pytest.mark.render
@@ -184,7 +219,7 @@ class Cluster:
 
 
 def _client_command(folder: Path, out: Path, scheduler: str, extra=()) -> list[str]:
-    return [sys.executable, "-m", "turntable_scanner.addon.cli", "scan", str(folder), "--out", str(out), *TINY,
+    return [sys.executable, "-m", "turntable_scanner.addon.cli", "scan", str(folder), "--out", str(out), *BATCH,
             "--scheduler", scheduler, *extra]  # one chunk a pose (the default, 50 steps): fewer processes
 
 
@@ -197,34 +232,53 @@ def collection(tmp_path_factory):
     for name in OBJECTS:
         shutil.copy(MESHES / name, folder / name)
     local = d / "local"
-    rc = cli.run(["scan", str(folder), "--out", str(local), *TINY])
+    rc = cli.run(["scan", str(folder), "--out", str(local), *BATCH])
     return folder, local, rc
 
 
 @pytest.fixture
 def cluster(tmp_path):
-    c = Cluster(tmp_path)
+    c = Cluster(tmp_path, n_workers=3)
     yield c
     c.stop()
 
 
+def _busy(worker: subprocess.Popen, *argv_parts: str) -> bool:
+    """Whether the worker runs a task whose command line holds every one of argv_parts now."""
+    import psutil
+    try:
+        lines = [" ".join(c.cmdline()) for c in psutil.Process(worker.pid).children(recursive=True)]
+    except psutil.Error:
+        return False
+    return any(all(p in line for p in argv_parts) for line in lines)
+
+
 def test_dask_batch_equals_the_local_batch_even_when_a_worker_is_killed(collection, cluster, tmp_path):
+    """Three workers; one is killed while it renders a chunk, another while it reconstructs a pose;
+    the last finishes the batch: the same files."""
     folder, local, local_rc = collection
     out = tmp_path / "dask"
     client = subprocess.Popen(_client_command(folder, out, cluster.address), stdout=subprocess.PIPE,
                               stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
-        t0 = time.time()  # kill a worker once the first chunk's frames are on disk, in the middle of the batch
-        while time.time() - t0 < 150 and len(list(out.glob("*/scan_00/frames/*.tif"))) < 4:
-            time.sleep(0.2)
-        cluster.kill(cluster.workers[0])
-        stdout, stderr = client.communicate(timeout=240)
+        killed = []
+        for what in ((" scan ", "--frame-range"), (" reconstruct ", "--pose")):  # a chunk; a pose's cloud
+            t0 = time.time()
+            while time.time() - t0 < 150 and client.poll() is None:
+                busy = [w for w in cluster.workers if w not in killed and _busy(w, *what)]
+                if busy:
+                    cluster.kill(busy[0])
+                    killed.append(busy[0])
+                    break
+                time.sleep(0.1)
+        stdout, stderr = client.communicate(timeout=300)
     finally:
         if client.poll() is None:
             os.killpg(client.pid, signal.SIGKILL)
+    assert len(killed) == 2, "no worker was caught rendering a chunk and another reconstructing a pose"
     assert client.returncode == local_rc, stderr + cluster.logs()
     assert "3 object(s) on Dask scheduler tcp://127.0.0.1" in stderr
-    assert "objects 3/3 done, frames 72/72 rendered" in stderr
+    assert "objects 3/3 done, frames 96/96 rendered" in stderr
     _assert_same_batch(local, out)
     assert "| vase_blackVase_ggg |" in stdout
 
@@ -279,3 +333,74 @@ def test_dask_batch_over_tls(collection, tmp_path, capsys):
         _assert_same_object(local / row["object"], out / row["object"], same_input_path=False)
     finally:
         cluster.stop()
+
+
+def _exported_captures(local: Path, d: Path) -> list[Path]:
+    """The collection's first poses as FabScanPi captures, one an object (export-scan)."""
+    caps = []
+    for name in OBJECTS[1:]:
+        cap = d / Path(name).stem
+        assert cli.run(["export-scan", str(local / cap.name / "scan_00"), "--to", "fabscan", "--out", str(cap)]) == 0
+        caps.append(cap)
+    return caps
+
+
+def test_reconstruct_and_import_scan_of_several_scans_over_dask_equal_their_local_batches(collection, tmp_path,
+                                                                                          capsys):
+    """`reconstruct FOLDER` (the collection's scans, two poses each: a task a pose, then the merge)
+    and `import-scan CAPTURE... --batch` over `--scheduler local:2` give the summary, exit code
+    and files of the same commands without Dask."""
+    _, local, _ = collection
+    local = shutil.copytree(local, tmp_path / "scans")  # the poses' tasks write their clouds beside the frames
+    runs = {}
+    for how, extra in (("local", []), ("dask", ["--scheduler", "local:2"])):
+        rc = cli.run(["reconstruct", str(local), "--out", str(tmp_path / f"rec_{how}"), "--preset", "quick", *extra])
+        runs[how] = rc, capsys.readouterr()
+    assert runs["local"][0] == runs["dask"][0] and runs["local"][0] in (cli.EXIT_OK, cli.EXIT_FLAGGED), runs
+    assert "3 object(s) on Dask scheduler tcp://127.0.0.1" in runs["dask"][1].err
+    assert "objects 3/3 done" in runs["dask"][1].err
+    assert len(list((tmp_path / "rec_dask").glob("*/mesh.ply"))) == 3
+    assert len(list(local.glob("*/scan_*/pose_cloud.npz"))) == 6  # the poses' tasks wrote them beside the frames
+    _assert_same_results(tmp_path / "rec_local", tmp_path / "rec_dask")
+
+    caps = _exported_captures(local, tmp_path / "captures")
+    for how, extra in (("local", []), ("dask", ["--scheduler", "local:2"])):
+        rc = cli.run(["import-scan", *map(str, caps), "--batch", "--from", "fabscan", "--out",
+                      str(tmp_path / f"imp_{how}"), "--preset", "quick", *extra])
+        runs[how] = rc, capsys.readouterr()
+    assert runs["local"][0] == runs["dask"][0] and runs["local"][0] in (cli.EXIT_OK, cli.EXIT_FLAGGED), runs
+    assert "2 object(s) on Dask scheduler" in runs["dask"][1].err
+    assert len(list((tmp_path / "imp_dask").glob("*/mesh.ply"))) == 2
+    _assert_same_results(tmp_path / "imp_local", tmp_path / "imp_dask")
+
+
+def _assert_same_results(a: Path, b: Path):
+    """Two batches of reconstructions: the same summary rows and files (but the report's input
+    paths, which name each run's own result folder)."""
+    ra, rb = (json.loads((d / "summary.json").read_text()) for d in (a, b))
+    strip = lambda rows: [{k: v for k, v in r.items() if k not in ("seconds", "input")} for r in rows]  # noqa: E731
+    assert strip(ra["rows"]) == strip(rb["rows"]) and len(ra["rows"]) >= 2
+    for row in ra["rows"]:
+        for name in ("cloud.ply", "cloud.pcd", "mesh.ply", "mesh.obj", "mesh.stl"):
+            assert (a / row["object"] / name).read_bytes() == (b / row["object"] / name).read_bytes(), (row, name)
+        reports = [_report(d / row["object"]) for d in (a, b)]
+        for r in reports:
+            for s in r["scans"]:
+                s["dir"] = Path(s["dir"]).name
+        assert reports[0] == reports[1]
+
+
+@pytest.mark.render
+def test_capture_counts_after_jobs_are_the_frames_the_chunks_rendered(tmp_path, capsys):
+    """Cycles, --jobs 2: report.json's capture section counts the frames as rendered (by the chunk
+    tasks), as a one-process scan does, not as the merge found them on disk."""
+    args = ["suzanne", "--preset", "quick", "--frames", "8", "--resolution", "10", "--engine", "cycles"]
+    rc1 = cli.run(["scan", *args, "--out", str(tmp_path / "one")])
+    rc2 = cli.run(["scan", *args, "--out", str(tmp_path / "two"), "--jobs", "2"])
+    assert rc1 == rc2 and rc1 in (cli.EXIT_OK, cli.EXIT_FLAGGED), capsys.readouterr().err
+    caps = [json.loads((tmp_path / d / "report.json").read_text())["capture"] for d in ("one", "two")]
+    for cap in caps:
+        assert (cap["frames_rendered"], cap["frames_reused"]) == (8, 0), cap
+    assert caps[1]["seconds_per_frame"] is not None
+    assert sorted(p.name for p in (tmp_path / "two/scan_00/chunks").iterdir()) == ["steps_0000-0004.json",
+                                                                                 "steps_0004-0008.json"]
