@@ -24,6 +24,7 @@ import bpy
 import numpy as np
 
 from ..core import pipeline
+from ..core.cloud_builder import CloudBuilder
 from ..core.errors import InputError
 from ..core.images import read_frame
 from ..core.mesh_io import TriMesh, read_face_colors, write_mesh
@@ -93,7 +94,7 @@ class ScanJob:
             self._write_truth()  # truth.ply is in the first pose's frame
         if not (self.chunk and (self.scan_dir / SCAN_JSON).exists()):
             save_scan(self.scan, self.scan_dir)
-        self.builder = pipeline.CloudBuilder(self.scan, preset["reconstruct"], self.timer)
+        self.builder = CloudBuilder(self.scan, preset["reconstruct"], self.timer)
         self.index = 0
         self._deferred = []  # frames of the second laser, added to the cloud after the turn
         self.rendered = 0

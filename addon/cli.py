@@ -654,7 +654,7 @@ def run(argv) -> int:
             return _import(args)
         if args.command == "export-scan":
             from ..core import fabscan, horus
-            from ..core.pipeline import find_scans
+            from ..core.scan_format import find_scans
             from ..core.scan_format import load_scan
             scans = find_scans(args.scan_dir)
             out = {"fabscan": fabscan, "horus": horus}[args.to].export_capture(load_scan(scans[0]), args.out)

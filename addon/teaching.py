@@ -18,7 +18,8 @@ import bpy
 import numpy as np
 
 from ..core.errors import InputError
-from ..core.pipeline import CloudBuilder, find_scans
+from ..core.cloud_builder import CloudBuilder
+from ..core.scan_format import find_scans
 from ..core.scan_format import load_scan
 from ..core.teaching import FrameStages, frame_stages
 from ..core.triangulate import pixel_rays

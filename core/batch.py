@@ -49,7 +49,7 @@ def list_results(dirs) -> tuple[list[tuple[str, str]], bool, Path | None]:
     a folder of result directories such as a scan batch's --out), and that folder when it is the
     only input (a batch reconstructed in place writes its summary there). A DIR holding a scan
     (scan.json or scan_NN/) is one object, named after it."""
-    from .pipeline import find_scans
+    from .scan_format import find_scans
     items, home = [], None
     for d in map(Path, dirs):
         try:

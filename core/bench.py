@@ -114,7 +114,8 @@ def peak_mb() -> float:
 def in_process_frame_cost(workload: Path, preset: dict, frames: int = 60) -> dict:
     """Seconds per frame of CloudBuilder.add_frame on frames already in memory as linear float RGB
     (what a renderer hands over): detection, triangulation and bookkeeping, no decoding."""
-    from .pipeline import CloudBuilder, find_scans
+    from .cloud_builder import CloudBuilder
+    from .scan_format import find_scans
     from .scan_format import load_scan
     scan = load_scan(find_scans(workload)[0])
     builder = CloudBuilder(scan, preset["reconstruct"])
@@ -174,7 +175,7 @@ def summarise(name: str, child: dict) -> dict:
 def run_bench(mesh: TriMesh, out_dir, spec: dict, presets=("default", "report-2020"), eval_size=(200_000, 100_000),
               progress_stream=None, eevee: dict | None = None) -> dict:
     """The whole benchmark; writes out_dir/bench.json and returns it."""
-    from .pipeline import machine_info
+    from .result_dir import machine_info
     from .presets import load_preset
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

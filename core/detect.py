@@ -11,7 +11,7 @@ Two detectors, chosen by name in a preset (`reconstruct.detector`):
   gravity lies off the stripe's centre by up to its width (the bird bath on its side, 400 frames
   at 960 x 540: 11 % of the runs, holding 96 % of the points more than 0.5 % of L off the surface).
   Cut runs are kept and flagged (`cut`) unless `two_sided`; with `cut_flank_drop` (applied to the
-  poses of a multi-pose merge: pipeline.CloudBuilder) those that rise to their peak from under that
+  poses of a multi-pose merge: cloud_builder.CloudBuilder) those that rise to their peak from under that
   fraction of it are dropped: the visible part is the flank of a
   stripe cut near its centre (on that pose of the bird bath those points lie 0.2 % of L off at the
   median, up to 0.93 %; flagged runs that start higher are off by 0.03-0.08 % at the median).

@@ -382,7 +382,7 @@ def spread_reconstruct(objects, reconstruct_argv: list[str], backend, stream=Non
     an object's tasks: its result directory (import-scan's import; an InputError fails the object
     as the local batch's does); returns the objects."""
     from .errors import InputError
-    from .pipeline import find_scans
+    from .scan_format import find_scans
     objs = [_Object(i, name, spec, str(Path(spec).resolve()), Path(out).resolve())
             for i, (name, spec, out) in enumerate(objects)]
     run = _Spread(objs, backend, stream, on_done)

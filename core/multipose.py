@@ -23,12 +23,16 @@ import numpy as np
 
 from . import cloud as cloudmod
 from . import registration as reg
+from .cleanup import (LocalGap, clean_cloud, cloud_normals, fill_spacing, frame_step_rad, sampling_distances,
+                      self_calibrate, stripe_support)
+from .cloud_builder import Cloud, CloudBuilder, floor_margin
 from .errors import InputError
 from .mesh_io import write_cloud
 from .meshing import build_mesh
 from .presets import SCHEMA
 from .progress import Progress
-from .scan_format import load_scan
+from .result_dir import base_report, finish, resolve_truth, scan_entry, write_meshes
+from .scan_format import MM_PER_UNIT, find_scans, load_scan, write_json_atomic
 from .timing import StageTimer
 
 MODES = SCHEMA["reconstruct"]["registration"][1]  # report2020: the 2020 report's Open3D registration, unvalidated
@@ -92,8 +96,7 @@ class CleanedPose:
 
 def _read_pose(scan_dir, scan, settings: dict, layouts: dict, progress_stream=None):
     """A pose's frames from disk, detected and triangulated: its CloudBuilder and raw cloud."""
-    from . import pipeline as pl
-    b = pl.CloudBuilder(scan, settings, StageTimer(), layouts, merge=True)
+    b = CloudBuilder(scan, settings, StageTimer(), layouts, merge=True)
     frames = scan.frames[:: int(settings.get("image_skip", 1))]
     b.read_and_add_all(frames, Progress(len(frames), f"{scan_dir.name} frame", progress_stream,
                                         every=max(1, len(frames) // 10)))
@@ -106,20 +109,19 @@ def _read_pose(scan_dir, scan, settings: dict, layouts: dict, progress_stream=No
 def _cleaned(builder, scan, raw, settings: dict, skip: int) -> CleanedPose:
     """Filter, normals and two-laser self-calibration of one pose's raw cloud, its local sampling gap
     and its stripe support points (the single-pose steps of core.pipeline)."""
-    from . import pipeline as pl
     part = builder.timer
     with part.stage("filter"):
-        scale, link = pl.sampling_distances(raw, scan, skip)
-        c, n_counts = pl.clean_cloud(raw, settings, scale, link)
+        scale, link = sampling_distances(raw, scan, skip)
+        c, n_counts = clean_cloud(raw, settings, scale, link)
     with part.stage("normals"):
-        nrm = pl.cloud_normals(c, settings, scale)
+        nrm = cloud_normals(c, settings, scale)
     with part.stage("lasers"):  # each pass's two lasers brought together before the poses are
-        c, nrm, selfcal, recleaned = pl.self_calibrate(c, nrm, scan, settings, scale, raw, link)
+        c, nrm, selfcal, recleaned = self_calibrate(c, nrm, scan, settings, scale, raw, link)
         n_counts = recleaned or n_counts
     along = cloudmod.mean_spacing(c.points)
-    gap = pl.LocalGap(scan, along, pl.frame_step_rad(scan, skip), pl.fill_spacing(c.points, along, settings))
+    gap = LocalGap(scan, along, frame_step_rad(scan, skip), fill_spacing(c.points, along, settings))
     with part.stage("filter"):
-        support = pl.stripe_support(c.points, c.frame, c.cut, nrm, gap.along, link, settings)
+        support = stripe_support(c.points, c.frame, c.cut, nrm, gap.along, link, settings)
     return CleanedPose(c, nrm, gap, support, {"detected": builder.points_detected, **n_counts}, selfcal or None,
                        builder.frames_done, builder.checks.summary(scan), dict(part.seconds))
 
@@ -159,7 +161,6 @@ def save_pose_cloud(scan_dir, scan, settings: dict, pose: CleanedPose) -> Path:
 def load_pose_cloud(scan_dir, scan, settings: dict) -> CleanedPose | None:
     """scan_NN/pose_cloud.npz when it was made from these inputs (pose_key); None otherwise (none
     there, another scan's, frames changed since, other settings, unreadable)."""
-    from . import pipeline as pl
     path = Path(scan_dir) / POSE_CLOUD
     if not path.is_file():
         return None
@@ -171,9 +172,9 @@ def load_pose_cloud(scan_dir, scan, settings: dict) -> CleanedPose | None:
             arrays = {k: z[k] for k in z.files}
     except (OSError, ValueError, KeyError):  # a torn or foreign file: made again
         return None
-    cloud = pl.Cloud(*(arrays[f"cloud_{n}"] for n in _CLOUD_FIELDS))
+    cloud = Cloud(*(arrays[f"cloud_{n}"] for n in _CLOUD_FIELDS))
     support = (arrays["support_points"], arrays["support_normals"]) if "support_points" in arrays else None
-    gap = pl.LocalGap(scan, meta["along"], pl.frame_step_rad(scan, int(settings.get("image_skip", 1))), meta["fill"])
+    gap = LocalGap(scan, meta["along"], frame_step_rad(scan, int(settings.get("image_skip", 1))), meta["fill"])
     return CleanedPose(cloud, arrays["normals"], gap, support, meta["counts"], meta["selfcal"], meta["frames_done"],
                        meta["checks"], meta["seconds"])
 
@@ -182,7 +183,6 @@ def reconstruct_pose(source, pose: int, preset: dict, progress_stream=None) -> P
     """The per-pose task (`reconstruct DIR --pose K`): pose K's cleaned cloud into its
     scan_NN/pose_cloud.npz, as the merge (reconstruct_poses) makes it; kept when it is already
     there from the same inputs. Returns its path."""
-    from .pipeline import find_scans
     from .validate import check_frames, check_truth_fits
     scan_dirs = find_scans(source)
     if not 0 <= pose < len(scan_dirs) or len(scan_dirs) < 2:
@@ -202,7 +202,6 @@ def reconstruct_pose(source, pose: int, preset: dict, progress_stream=None) -> P
 def reconstruct_poses(scan_dirs, preset: dict, out_dir, truth_path=None, progress_stream=None,
                       timer: StageTimer | None = None, until: str = "mesh", extra: dict | None = None,
                       registration: dict | None = None) -> dict:
-    from . import pipeline as pl
     opts = {"mode": preset["reconstruct"].get("registration", "nominal"), "strict": False, "seed": 0,
             **(registration or {})}
     if opts["mode"] not in MODES:
@@ -265,7 +264,7 @@ def reconstruct_poses(scan_dirs, preset: dict, out_dir, truth_path=None, progres
             entry.update(reg.pose_errors(a.transform, np.asarray(t_src, float), np.asarray(t_ref, float),
                                          c.points.mean(0), L, a.symmetry))
         poses.append(entry)
-    mm = pl.MM_PER_UNIT.get(scans[0].units)
+    mm = MM_PER_UNIT.get(scans[0].units)
     ref_pts = reg.apply(aligns[0].transform, clouds[0].points)
     ref_nrm = normals[0] @ aligns[0].transform[:3, :3].T
     for k, entry in enumerate(poses[1:], 1):  # how well each pose's cloud lies on the first pose's, where they overlap
@@ -310,7 +309,6 @@ def reconstruct_poses(scan_dirs, preset: dict, out_dir, truth_path=None, progres
 def _mesh_and_report(stage_dir, out_dir, pts, nrm, attrs, pose_id, keep, aligns, gaps, scans, scan_dirs, poses,
                      counts, preset, settings, timer, t_start, until, truth_path, registration_report, extra,
                      support=None):
-    from . import pipeline as pl
     with timer.stage("write"):
         outputs = {"cloud": write_cloud(pts, stage_dir / "cloud.ply", nrm, **attrs).name,
                    "cloud_pcd": write_cloud(pts, stage_dir / "cloud.pcd", nrm, **attrs).name}
@@ -333,24 +331,24 @@ def _mesh_and_report(stage_dir, out_dir, pts, nrm, attrs, pose_id, keep, aligns,
             # hair low: the fluted column's base, 6.6 % of its surface)
             from .meshing import remove_vertices
             from .triangulate import axial_radial
-            below = axial_radial(mesh.vertices, scans[0].turntable)[0] < -pl.floor_margin(scans[0], settings)
+            below = axial_radial(mesh.vertices, scans[0].turntable)[0] < -floor_margin(scans[0], settings)
             mesh = remove_vertices(mesh, below)
         if len(mesh.faces) == 0:
             raise InputError(f"the mesher '{settings.get('mesher')}' produced no triangles from {len(pts)} points", out_dir)
         with timer.stage("write"):
-            outputs.update(pl.write_meshes(mesh, stage_dir))
-    report = pl._report(scans[0], scan_dirs[0], out_dir, preset, poses[0], counts[0], None, mesh, timer,
+            outputs.update(write_meshes(mesh, stage_dir))
+    report = base_report(scans[0], scan_dirs[0], out_dir, preset, poses[0], counts[0], None, mesh, timer,
                         time.perf_counter() - t_start, outputs)
-    report["scans"] = [{**pl.scan_entry(d, s, p, out_dir), "pose": (s.source or {}).get("pose")}
+    report["scans"] = [{**scan_entry(d, s, p, out_dir), "pose": (s.source or {}).get("pose")}
                        for d, s, p in zip(scan_dirs, scans, poses)]
     report["points"] = {"per_pose": counts, "merged": int(len(pts))}
     report["registration"] = registration_report
     report["checks"] = _merged_checks([p.checks for p in poses], scan_dirs)
     report.update(extra or {})
     if mesh is None:
-        pl.write_json_atomic(stage_dir / "report.json", report)
+        write_json_atomic(stage_dir / "report.json", report)
         return report
-    return pl.finish(mesh, pl.resolve_truth(truth_path, out_dir, scans[0]), report, stage_dir, timer, scans=scans)
+    return finish(mesh, resolve_truth(truth_path, out_dir, scans[0]), report, stage_dir, timer, scans=scans)
 
 
 def _merged_checks(summaries, scan_dirs) -> dict:

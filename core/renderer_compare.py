@@ -216,7 +216,7 @@ def scan_stripes(scan_dir, settings: dict) -> tuple[FrameStripes, "object"]:
     """Detect and triangulate every laser frame of a scan directory (settings: a preset's reconstruct
     section, as a single pose's reconstruction uses them); the points stay in the turntable's
     object frame, NaN where they fall outside the working volume (as CloudBuilder drops them)."""
-    from .pipeline import CloudBuilder
+    from .cloud_builder import CloudBuilder
     from .scan_format import load_scan
     from .triangulate import inside_volume, triangulate
     scan = load_scan(scan_dir)

@@ -33,6 +33,7 @@ FORMAT = "turntable-scan"
 VERSION = 1
 SUPPORTED_VERSIONS = (1,)
 SCAN_JSON = "scan.json"
+MM_PER_UNIT = {"m": 1000.0, "cm": 10.0, "mm": 1.0, "in": 25.4}  # scan.json `units` in millimetres
 ENCODINGS = ("linear", "srgb")
 ORIENT_OPS = ("transpose", "hflip", "vflip")
 FRAME_DIR = "frames"
@@ -398,3 +399,16 @@ def scan_from_dict(data, path) -> Scan:
         source=r.get(data, "source", "", default={}) or {},
         root=Path(path).parent, orient=tuple(orient),
     )
+
+
+def find_scans(source) -> list[Path]:
+    """Scan directories under source: source itself if it holds scan.json, else its scan_NN/."""
+    source = Path(source)
+    if not source.exists():
+        raise InputError("directory not found", source)
+    if (source / SCAN_JSON).exists():
+        return [source]
+    scans = sorted(p for p in source.glob("scan_*") if (p / SCAN_JSON).exists())
+    if not scans:
+        raise InputError("no scan here: expected scan.json, or scan_NN/ folders each holding one", source)
+    return scans

@@ -28,7 +28,7 @@ normal): six in all.
   Huber loss, steps from zero), and the gap decides whether the result is applied.
 
 The correction is applied only when it clearly reduces the gap (the caller measures the median gap
-before and after with pipeline.laser_consistency) and stays small; a correction beyond the warning
+before and after with cleanup.laser_consistency) and stays small; a correction beyond the warning
 size says the calibration is wrong (recalibrate), beyond the limit it is not trusted at all.
 """
 
@@ -40,10 +40,9 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from . import cloud as cloudmod
-from .scan_format import Laser, Scan
+from .scan_format import MM_PER_UNIT, Laser, Scan
 from .triangulate import pixel_rays, project, to_object_frame
 
-MM_PER_UNIT = {"m": 1000.0, "cm": 10.0, "mm": 1.0}
 MIN_POINTS = 500  # per laser: fewer, and there is no self-calibration
 MAX_POINTS = 10_000  # per laser, a fixed sample, for speed
 NEIGHBOURS = 16  # the other laser's surface at a point: a quadratic fitted to this many points (pairs)

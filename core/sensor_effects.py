@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
+from .scan_format import MM_PER_UNIT
 
 FRAME_FORMATS = {"tiff16": ".tif", "png8": ".png", "jpeg": ".jpg"}
 JPEG_SUBSAMPLING = {"4:4:4": 0, "4:2:2": 1, "4:2:0": 2}  # Pillow's codes
@@ -272,7 +273,6 @@ def write_encoded_frame(path: Path, rgb_linear: np.ndarray, fx: SensorEffects, c
 
 CALIBRATION_KEYS = ("calib_focal_pct", "calib_cx_px", "calib_cy_px", "calib_laser_tilt_deg",
                     "calib_laser_shift_mm", "calib_axis_tilt_deg")
-MM_PER_UNIT = {"m": 1000.0, "cm": 10.0, "mm": 1.0, "in": 25.4}
 
 
 def calibration_error(preset: dict) -> dict:

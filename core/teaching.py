@@ -41,7 +41,7 @@ def frame_stages(scan: Scan, frame: Frame, rgb: np.ndarray, settings: dict,
     hits, t = intersect_plane(scan.camera.center, dirs, laser)
     ok = np.isfinite(t) & (t > 0)
     hits = np.where(ok[:, None], hits, np.nan)
-    from .pipeline import floor_margin
+    from .cloud_builder import floor_margin
     tt = scan.turntable
     obj = to_object_frame(np.nan_to_num(hits), frame.angle_deg, tt)
     kept = ok & inside_volume(obj, tt, floor_margin(scan, settings))

@@ -19,7 +19,7 @@ class SCANNER_OT_teach_frame(bpy.types.Operator):
     def execute(self, context):
         from ..addon.properties import _batch
         from ..addon.teaching import show_frame
-        from ..core.pipeline import find_scans
+        from ..core.scan_format import find_scans
         s = context.scene.turntable_scanner
         try:
             if self.step:

@@ -92,7 +92,7 @@ def test_eevee_poses_place_the_object_and_record_its_true_pose(tmp_path):
     from turntable_scanner.addon.capture import scan_file
     from turntable_scanner.core.evaluate import point_to_mesh
     from turntable_scanner.core.mesh_io import read_mesh
-    from turntable_scanner.core.pipeline import CloudBuilder
+    from turntable_scanner.core.cloud_builder import CloudBuilder
     from turntable_scanner.core.presets import load_preset, with_overrides
     from turntable_scanner.core.scan_format import load_scan
     preset = with_overrides(load_preset("quick"), **{"capture.frames": 12, "capture.resolution_percent": 15})

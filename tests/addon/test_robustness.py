@@ -274,7 +274,7 @@ def test_output_holds_a_different_scan(meshes, base, tmp_path, capsys):
 def test_failed_run_leaves_no_partial_output(base, tmp_path, monkeypatch, capsys):
     """A failure after the mesh was written (evaluation) leaves neither the new mesh nor a report,
     and a previous result in the same folder stays whole."""
-    from turntable_scanner.core import pipeline
+    from turntable_scanner.core import result_dir
     d = _copy(base, tmp_path)
     assert cli.run(["reconstruct", str(d), "--preset", "quick"]) in (cli.EXIT_OK, cli.EXIT_FLAGGED)
     before = {p.name: p.read_bytes() for p in d.iterdir() if p.is_file()}
@@ -283,7 +283,7 @@ def test_failed_run_leaves_no_partial_output(base, tmp_path, monkeypatch, capsys
     def boom(*a, **k):
         raise RuntimeError("injected failure during evaluation")
 
-    monkeypatch.setattr(pipeline, "evaluate", boom)
+    monkeypatch.setattr(result_dir, "evaluate", boom)
     for target in (d, fresh):
         assert cli.run(["reconstruct", str(target), "--preset", "quick", "--mesher", "grid"]) == cli.EXIT_INTERNAL
         assert "injected failure" in capsys.readouterr().err

@@ -92,7 +92,7 @@ def test_laser_off_frames_are_matched_to_both_lasers_by_step(capture, tmp_path):
         shutil.copy(p, bad / "no_laser" / p.name)
     scan = horus.import_capture(bad, tmp_path / "out")
     assert [f.angle_deg for f in scan.laser_off] == sorted({f.angle_deg for f in scan.frames})
-    from turntable_scanner.core.pipeline import CloudBuilder
+    from turntable_scanner.core.cloud_builder import CloudBuilder
     b = CloudBuilder(scan, {})
     for f in scan.frames:  # no_laser/NNNN.png are copies of laser_left/NNNN.png: each step finds its own
         left = next(g for g in scan.frames if g.laser_id == 0 and g.angle_deg == f.angle_deg)

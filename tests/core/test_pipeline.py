@@ -164,7 +164,7 @@ def test_cut_flank_drop_applies_to_the_poses_of_a_merge_only():
     only from a pose that joins a multi-pose merge: a single pose keeps them (there they are the
     only measurement of what they see; dropping them cost 0.3-1.1 points of backward accuracy on
     the single-pose comparison)."""
-    from turntable_scanner.core.pipeline import CloudBuilder
+    from turntable_scanner.core.cloud_builder import CloudBuilder
     from turntable_scanner.core.presets import load_preset, with_overrides
     from turntable_scanner.core.rig_geometry import build_rig
     from turntable_scanner.core.scan_format import Frame, Scan

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from turntable_scanner.core.pipeline import CloudBuilder
+from turntable_scanner.core.cloud_builder import CloudBuilder
 from turntable_scanner.core.raycast_render import RaycastSettings
 from turntable_scanner.core.simulate import simulate_scan
 from turntable_scanner.core.teaching import frame_stages
