@@ -106,6 +106,7 @@ class TiffLayout:
     dtype: str
     offset: int | None
     end: int
+    head: int = 0  # leading bytes that hold the whole header, IFD and tag values (0: not all before the data)
 
 
 def tiff_layout(path) -> TiffLayout:
@@ -115,7 +116,29 @@ def tiff_layout(path) -> TiffLayout:
         page = tf.pages[0]
         end = max((o + c for o, c in zip(page.dataoffsets, page.databytecounts)), default=0)
         offset = int(page.dataoffsets[0]) if page.is_memmappable else None
-        return TiffLayout(tuple(page.shape), page.dtype.newbyteorder(tf.byteorder).str, offset, int(end))
+        fmt = tf.tiff
+        meta_end = max([page.offset + fmt.tagnosize + len(page.tags) * fmt.tagsize + fmt.offsetsize,
+                        *(t.valueoffset + t.valuebytecount for t in page.tags.values())])
+        head = offset if offset is not None and len(tf.pages) == 1 and meta_end <= offset else 0
+        return TiffLayout(tuple(page.shape), page.dtype.newbyteorder(tf.byteorder).str, offset, int(end), int(head))
+
+
+def same_tiff_layout(path, size: int, known: dict) -> TiffLayout | None:
+    """The layout of a TIFF whose leading bytes (header, IFD, tag values) and size equal those of
+    one already parsed (`known`: size -> (leading bytes, TiffLayout), filled by remember_tiff_layout):
+    the frames of one scan, written by one writer, differ only in their pixels. None otherwise."""
+    ref = known.get(size)
+    if ref is None:
+        return None
+    with open(path, "rb") as fh:
+        return ref[1] if fh.read(len(ref[0])) == ref[0] else None
+
+
+def remember_tiff_layout(path, size: int, layout: TiffLayout, known: dict) -> None:
+    """Keep a parsed layout for same_tiff_layout (only when its metadata all precedes its data)."""
+    if layout.head and layout.end == size and size not in known:
+        with open(path, "rb") as fh:
+            known[size] = (fh.read(layout.head), layout)
 
 
 def _read_tiff(path: Path, layout: TiffLayout | None = None) -> np.ndarray:

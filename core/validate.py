@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import stat
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -211,18 +212,28 @@ def frame_header(path) -> tuple[int, int, int, str]:
     return _frame_header(path)[0]
 
 
-def _frame_header(path) -> tuple[tuple[int, int, int, str], "TiffLayout | None"]:
-    """frame_header and, for a TIFF, its core.images.TiffLayout (for the reader)."""
+def _frame_header(path, known: dict | None = None) -> tuple[tuple[int, int, int, str], "TiffLayout | None"]:
+    """frame_header and, for a TIFF, its core.images.TiffLayout (for the reader). `known`: the
+    layouts of the sequence's frames parsed so far (images.same_tiff_layout: a frame whose leading
+    bytes and size are those of one already parsed is not parsed again, 1 ms a frame)."""
     layout = None
     path = Path(path)
-    if not path.is_file():
+    try:
+        st = os.stat(path)
+    except OSError:
+        st = None
+    if st is None or not stat.S_ISREG(st.st_mode):
         raise InputError("frame file is missing", path)
-    size = path.stat().st_size
+    size = st.st_size
     suffix = path.suffix.lower()
     try:
         if suffix in (".tif", ".tiff"):
-            from .images import tiff_layout
-            layout = tiff_layout(path)
+            from .images import remember_tiff_layout, same_tiff_layout, tiff_layout
+            layout = same_tiff_layout(path, size, known) if known is not None else None
+            if layout is None:
+                layout = tiff_layout(path)
+                if known is not None:
+                    remember_tiff_layout(path, size, layout, known)
             shape, dtype, end = layout.shape, str(np.dtype(layout.dtype).newbyteorder("=")), layout.end
             if end > size:
                 raise InputError(f"truncated: the image data ends at byte {end}, the file has {size} bytes; "
@@ -289,12 +300,12 @@ def check_frames(scan) -> dict:
                                  f"expected {prev.angle_deg + step:g} (even steps of {step:g} degrees): the "
                                  "frames are out of order or one is missing", path, f"frames[{i}].angle_deg")
     cam = scan.camera
-    layouts = {}
+    layouts, known = {}, {}
     for f in [*frames, *scan.laser_off]:
         fp = scan.frame_path(f)
         kind = "laser-off frame" if f.laser_id is None else "frame"
         try:
-            (w, h, ch, dtype), layouts[fp] = _frame_header(fp)
+            (w, h, ch, dtype), layouts[fp] = _frame_header(fp, known)
         except InputError as exc:
             raise InputError(f"{kind} {f.index}: {exc}") from None
         if list(getattr(scan, "orient", ()) or ()).count("transpose") % 2:

@@ -134,3 +134,25 @@ def test_a_stripe_that_vanishes_in_one_step_is_flagged_with_its_neighbours():
     assert s["flags"] == ["4 of 14 frames without a laser stripe where one was expected: 2, 10, 11, 12"]
     assert "110 and 105 stripe points" in s["frames"][0]["expected"]
     assert s["frames_without_stripe_expected"]["frames"] == [6, 7]  # faded (2 points) on one side
+
+
+def test_frames_with_the_same_leading_bytes_share_one_parsed_layout(tmp_path):
+    """check_frames parses one TIFF header per writer and size (images.same_tiff_layout); a frame
+    whose header or size differs is parsed on its own, so a truncated or resized one is still caught."""
+    from turntable_scanner.core.images import remember_tiff_layout, same_tiff_layout, tiff_layout, write_frame
+    rng = np.random.default_rng(0)
+    paths = []
+    for k, shape in enumerate([(20, 30, 3), (20, 30, 3), (21, 30, 3)]):
+        paths.append(tmp_path / f"f{k}.tif")
+        write_frame(paths[-1], rng.random(shape), "none")
+    known = {}
+    first = tiff_layout(paths[0])
+    assert first.head == first.offset > 0
+    remember_tiff_layout(paths[0], paths[0].stat().st_size, first, known)
+    assert same_tiff_layout(paths[1], paths[1].stat().st_size, known) == tiff_layout(paths[1])  # other pixels, same layout
+    assert same_tiff_layout(paths[2], paths[2].stat().st_size, known) is None  # another size: parsed on its own
+    data = paths[1].read_bytes()
+    paths[1].write_bytes(data[:8] + bytes([data[8] ^ 1]) + data[9:])  # same size, a header byte changed
+    assert same_tiff_layout(paths[1], paths[1].stat().st_size, known) is None
+    write_frame(paths[0], rng.random((20, 30, 3)), "deflate")  # compressed: its data offset is not fixed
+    assert tiff_layout(paths[0]).head == 0
