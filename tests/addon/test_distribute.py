@@ -172,11 +172,17 @@ class Cluster:
         self.address = f"{self.proto}://127.0.0.1:{port}"
         self._start("scheduler", ["scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard",
                                   "--protocol", self.proto, *self.tls])
-        for i in range(n_workers):
-            self.workers.append(self._start(f"worker{i}", ["worker", self.address, "--nthreads", "1", "--no-nanny",
-                                                           "--host", "127.0.0.1", "--no-dashboard", "--name", f"w{i}",
-                                                           "--death-timeout", "60", *self.tls]))
+        for _ in range(n_workers):
+            self.add_worker()
         self._wait_for_workers(n_workers)
+
+    def add_worker(self) -> subprocess.Popen:
+        """One more `dask worker --nthreads 1` (a machine joining, or replacing a lost one)."""
+        i = len(self.workers)
+        self.workers.append(self._start(f"worker{i}", ["worker", self.address, "--nthreads", "1", "--no-nanny",
+                                                       "--host", "127.0.0.1", "--no-dashboard", "--name", f"w{i}",
+                                                       "--death-timeout", "60", *self.tls]))
+        return self.workers[-1]
 
     def _start(self, name, args):
         log = open(self.tmp / f"{name}.log", "w")
@@ -238,7 +244,7 @@ def collection(tmp_path_factory):
 
 @pytest.fixture
 def cluster(tmp_path):
-    c = Cluster(tmp_path, n_workers=3)
+    c = Cluster(tmp_path, n_workers=2)
     yield c
     c.stop()
 
@@ -254,8 +260,9 @@ def _busy(worker: subprocess.Popen, *argv_parts: str) -> bool:
 
 
 def test_dask_batch_equals_the_local_batch_even_when_a_worker_is_killed(collection, cluster, tmp_path):
-    """Three workers; one is killed while it renders a chunk, another while it reconstructs a pose;
-    the last finishes the batch: the same files."""
+    """Two workers; one is killed while it renders a chunk and a fresh worker takes its place (a
+    machine replaced), then one is killed while it reconstructs a pose; the other finishes the
+    batch: the same files."""
     folder, local, local_rc = collection
     out = tmp_path / "dask"
     client = subprocess.Popen(_client_command(folder, out, cluster.address), stdout=subprocess.PIPE,
@@ -269,6 +276,8 @@ def test_dask_batch_equals_the_local_batch_even_when_a_worker_is_killed(collecti
                 if busy:
                     cluster.kill(busy[0])
                     killed.append(busy[0])
+                    if len(killed) == 1:
+                        cluster.add_worker()
                     break
                 time.sleep(0.1)
         stdout, stderr = client.communicate(timeout=300)
