@@ -44,10 +44,11 @@ class ScanJob:
 
     def __init__(self, scene, ob, out_dir, preset: dict, resume: bool = False, pose_index: int = 0,
                  progress_stream=None, object_name: str | None = None, units: str = "m", truth_pose=None,
-                 pose_info: dict | None = None, steps: range | None = None):
+                 pose_info: dict | None = None, steps: range | None = None, merge: bool = False):
         """`steps`: a chunk (see the module doc): those turntable steps only, nothing fed to the
         reconstruction, scan.json and truth.ply written only where missing (a scan.json found is
-        checked as by resume)."""
+        checked as by resume). `merge`: a pose of a multi-pose scan (its frames are detected as the
+        merge detects them: CloudBuilder's `merge`)."""
         self.scene, self.ob, self.preset = scene, ob, preset
         self.pose_index = pose_index
         self.out_dir = Path(out_dir)
@@ -94,7 +95,7 @@ class ScanJob:
             self._write_truth()  # truth.ply is in the first pose's frame
         if not (self.chunk and (self.scan_dir / SCAN_JSON).exists()):
             save_scan(self.scan, self.scan_dir)
-        self.builder = CloudBuilder(self.scan, preset["reconstruct"], self.timer)
+        self.builder = CloudBuilder(self.scan, preset["reconstruct"], self.timer, merge=merge)
         self.index = 0
         self._deferred = []  # frames of the second laser, added to the cloud after the turn
         self.rendered = 0
@@ -202,11 +203,17 @@ class ScanJob:
         while self.step():
             pass
 
-    def reconstruct(self, progress_stream=None, extra: dict | None = None) -> dict:
-        rigmod.set_turntable_angle(0.0)
+    def fed(self) -> CloudBuilder:
+        """The builder with every frame of the pose in it (the other lasers' frames, deferred during
+        the turn, added now)."""
         if self._deferred:
             self.builder.read_and_add_all(sorted(self._deferred, key=lambda f: f.index))
             self._deferred = []
+        return self.builder
+
+    def reconstruct(self, progress_stream=None, extra: dict | None = None) -> dict:
+        rigmod.set_turntable_angle(0.0)
+        self.fed()
         return pipeline.reconstruct(self.scan_dir, self.preset, out_dir=self.out_dir, progress_stream=progress_stream,
                                     timer=self.timer, builder=self.builder,
                                     extra={"capture": capture_summary([self], self.scene.render.engine), **(extra or {})})
@@ -255,7 +262,8 @@ class ObjectScan:
         if self.plan is not None:
             from ..core.poses import truth_pose
             self._place(k)
-            extra = {"pose_index": k, "truth_pose": truth_pose(self.plan, k), "pose_info": self.plan[k].scan_info()}
+            extra = {"pose_index": k, "truth_pose": truth_pose(self.plan, k), "pose_info": self.plan[k].scan_info(),
+                     "merge": len(self.plan) > 1}
         self.jobs.append(ScanJob(self.scene, self.ob, self.out_dir, self.preset, **self._job_args, **extra))
 
     @property
@@ -321,7 +329,11 @@ class ObjectScan:
         if self.plan is None:
             return self.job.reconstruct(progress_stream, extra)
         self._place(0)
+        # every pose's frames were detected as they were rendered (or read on resume): the merge
+        # takes those clouds instead of decoding every frame again
+        builders = [job.fed() for job in self.jobs] if len(self.jobs) == self.n_poses else None
         return pipeline.reconstruct(self.out_dir, self.preset, out_dir=self.out_dir, progress_stream=progress_stream,
+                                    builder=builders,
                                     extra={**(extra or {}), "capture": capture_summary(self.jobs, self.scene.render.engine)},
                                     registration=registration)
 

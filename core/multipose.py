@@ -94,12 +94,16 @@ class CleanedPose:
     seconds: dict
 
 
-def _read_pose(scan_dir, scan, settings: dict, layouts: dict, progress_stream=None):
-    """A pose's frames from disk, detected and triangulated: its CloudBuilder and raw cloud."""
-    b = CloudBuilder(scan, settings, StageTimer(), layouts, merge=True)
+def _read_pose(scan_dir, scan, settings: dict, layouts: dict, progress_stream=None, fed=None):
+    """A pose's frames from disk, detected and triangulated: its CloudBuilder and raw cloud. `fed`:
+    a CloudBuilder (merge=True) the capture side already fed every frame of the pose, used instead."""
     frames = scan.frames[:: int(settings.get("image_skip", 1))]
-    b.read_and_add_all(frames, Progress(len(frames), f"{scan_dir.name} frame", progress_stream,
-                                        every=max(1, len(frames) // 10)))
+    if fed is not None and len(frames) == len(scan.frames) == fed.frames_done:
+        b = fed
+    else:
+        b = CloudBuilder(scan, settings, StageTimer(), layouts, merge=True)
+        b.read_and_add_all(frames, Progress(len(frames), f"{scan_dir.name} frame", progress_stream,
+                                            every=max(1, len(frames) // 10)))
     raw = b.cloud()
     if len(raw) == 0:
         raise InputError(f"no laser stripe found in any of {b.frames_done} frames", scan_dir)
@@ -201,7 +205,11 @@ def reconstruct_pose(source, pose: int, preset: dict, progress_stream=None) -> P
 
 def reconstruct_poses(scan_dirs, preset: dict, out_dir, truth_path=None, progress_stream=None,
                       timer: StageTimer | None = None, until: str = "mesh", extra: dict | None = None,
-                      registration: dict | None = None) -> dict:
+                      registration: dict | None = None, builders: list | None = None) -> dict:
+    """Register, merge, mesh and report the poses in scan_dirs. Each pose's cleaned cloud comes from
+    its scan_NN/pose_cloud.npz when that was made from these inputs, else from `builders[k]` (the
+    capture side's CloudBuilder of that pose, fed every frame while rendering: CloudBuilder
+    `merge`), else from its frames on disk."""
     opts = {"mode": preset["reconstruct"].get("registration", "nominal"), "strict": False, "seed": 0,
             **(registration or {})}
     if opts["mode"] not in MODES:
@@ -233,7 +241,7 @@ def reconstruct_poses(scan_dirs, preset: dict, out_dir, truth_path=None, progres
                 pending.append(Future())
                 pending[-1].set_result(done)
                 continue
-            builder, raw = _read_pose(d, scan, settings, layouts, progress_stream)
+            builder, raw = _read_pose(d, scan, settings, layouts, progress_stream, builders[len(pending)] if builders else None)
             pending.append(post.submit(_cleaned, builder, scan, raw, settings, skip))  # while the next pose's frames are read
         with timer.stage("wait"):
             results = [f.result() for f in pending]

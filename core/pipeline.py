@@ -24,12 +24,12 @@ from .validate import OutputSet, check_frames, check_truth_fits
 
 
 def reconstruct(source, preset: dict, out_dir=None, truth_path=None, progress_stream=None,
-                timer: StageTimer | None = None, builder: CloudBuilder | None = None,
+                timer: StageTimer | None = None, builder: CloudBuilder | list | None = None,
                 until: str = "mesh", extra: dict | None = None, registration: dict | None = None) -> dict:
     """Reconstruct the scan(s) in `source`, write cloud, mesh and report into out_dir; return the report.
 
-    `builder` lets the capture side pass a CloudBuilder it already fed in-process while rendering;
-    otherwise the frames are read from disk. `until="cloud"` stops after writing the cloud (the
+    `builder` lets the capture side pass a CloudBuilder it already fed in-process while rendering
+    (for several scan_NN/: a list, one a pose); otherwise the frames are read from disk. `until="cloud"` stops after writing the cloud (the
     2020 report's "images to point clouds only" mode; `mesh_cloud` is the other half). `extra`
     adds sections to report.json (the capture side's render statistics). Several scan_NN/ are
     registered and merged (core.multipose; `registration`: mode, strict, seed).
@@ -39,7 +39,8 @@ def reconstruct(source, preset: dict, out_dir=None, truth_path=None, progress_st
     scan_dirs = find_scans(source)
     if len(scan_dirs) > 1:
         from .multipose import reconstruct_poses
-        return reconstruct_poses(scan_dirs, preset, out_dir, truth_path, progress_stream, timer, until, extra, registration)
+        return reconstruct_poses(scan_dirs, preset, out_dir, truth_path, progress_stream, timer, until, extra, registration,
+                                 builders=builder if isinstance(builder, list) else None)
     scan_dir = scan_dirs[0]
     scan = load_scan(scan_dir)
     layouts = None

@@ -84,9 +84,10 @@ def test_laser_off_frames_are_rendered_without_the_laser(tmp_path):
     _assert_cloud_on_truth(out)
 
 
-def test_eevee_poses_place_the_object_and_record_its_true_pose(tmp_path):
+def test_eevee_poses_place_the_object_and_record_its_true_pose(tmp_path, monkeypatch):
     """Blender multi-pose: each pose's frames, mapped back by scan.json truth.pose, lie on truth.ply
-    (so the object was turned and placed as recorded); the later pose is upside down."""
+    (so the object was turned and placed as recorded); the later pose is upside down. The merge of
+    the clouds detected while rendering is the merge of the frames read back from disk."""
     import numpy as np
 
     from turntable_scanner.addon.capture import scan_file
@@ -96,7 +97,17 @@ def test_eevee_poses_place_the_object_and_record_its_true_pose(tmp_path):
     from turntable_scanner.core.presets import load_preset, with_overrides
     from turntable_scanner.core.scan_format import load_scan
     preset = with_overrides(load_preset("quick"), **{"capture.frames": 12, "capture.resolution_percent": 15})
-    scan_file("suzanne", tmp_path, preset, reconstruct=False, poses="x180", pose_seed=1)
+    from turntable_scanner.core import pipeline
+    reads = []  # frames read back from disk by the reconstruction, per call
+    read_all = CloudBuilder.read_and_add_all
+    monkeypatch.setattr(CloudBuilder, "read_and_add_all", lambda self, frames, *a, **k: (
+        reads.append(len(frames)), read_all(self, frames, *a, **k))[1])
+    report = scan_file("suzanne", tmp_path, preset, poses="x180", pose_seed=1)
+    assert reads == []  # the merge took the clouds detected while rendering
+    again = pipeline.reconstruct(tmp_path, preset, out_dir=tmp_path / "from_disk")
+    assert reads == [12, 12]
+    assert (tmp_path / "mesh.ply").read_bytes() == (tmp_path / "from_disk" / "mesh.ply").read_bytes()
+    assert report["accuracy"] == again["accuracy"] and report["points"] == again["points"]
     truth = read_mesh(tmp_path / "truth.ply")
     for name in ("scan_00", "scan_01"):
         scan = load_scan(tmp_path / name)
