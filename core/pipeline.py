@@ -15,6 +15,7 @@ from .cleanup import (LocalGap, clean_cloud, cloud_normals, fill_spacing, frame_
 from .cloud_builder import CloudBuilder
 from .errors import InputError
 from .meshing import build_mesh
+from .multipose import reconstruct_poses
 from .progress import Progress
 from .result_dir import (REPORT_FORMAT, REPORT_VERSION, base_report, finish, machine_info, resolve_truth, write_clouds,
                          write_meshes)
@@ -29,16 +30,16 @@ def reconstruct(source, preset: dict, out_dir=None, truth_path=None, progress_st
     """Reconstruct the scan(s) in `source`, write cloud, mesh and report into out_dir; return the report.
 
     `builder` lets the capture side pass a CloudBuilder it already fed in-process while rendering
-    (for several scan_NN/: a list, one a pose); otherwise the frames are read from disk. `until="cloud"` stops after writing the cloud (the
-    2020 report's "images to point clouds only" mode; `mesh_cloud` is the other half). `extra`
-    adds sections to report.json (the capture side's render statistics). Several scan_NN/ are
-    registered and merged (core.multipose; `registration`: mode, strict, seed).
+    (for several scan_NN/: a list, one a pose); otherwise the frames are read from disk.
+    `until="cloud"` stops after writing the cloud (the 2020 report's "images to point clouds only"
+    mode; `mesh_cloud` is the other half). `extra` adds sections to report.json (the capture side's
+    render statistics). Several scan_NN/ are registered and merged (core.multipose;
+    `registration`: mode, strict, seed).
     """
     settings = preset["reconstruct"]
     timer = timer or StageTimer()
     scan_dirs = find_scans(source)
     if len(scan_dirs) > 1:
-        from .multipose import reconstruct_poses
         return reconstruct_poses(scan_dirs, preset, out_dir, truth_path, progress_stream, timer, until, extra, registration,
                                  builders=builder if isinstance(builder, list) else None)
     scan_dir = scan_dirs[0]
