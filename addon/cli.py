@@ -514,7 +514,7 @@ def _import(args) -> int:
     """`import-scan CAPTURE...`: the captures of one object (its poses), or with --batch each capture
     one object (--out/NAME) with a summary; spread with --jobs/--scheduler (the imports run here,
     the reconstructions as tasks)."""
-    from ..core.batch import _unique, run_batch
+    from ..core.batch import run_batch, unique_names
     from ..core.errors import InputError
     from ..core.scanner_calibration import import_captures
     from ..core.validate import check_output_dir
@@ -524,7 +524,7 @@ def _import(args) -> int:
         raise InputError("one ground truth for every object of a batch; expected --truth without --batch", args.truth,
                          "--truth")
     objects = [(Path(c).resolve().name, str(c)) for c in args.src] if args.batch else [(args.out.name, args.src)]
-    _unique([n for n, _ in objects], "CAPTURE")
+    unique_names([n for n, _ in objects], "CAPTURE")
 
     def imported(src, out):
         scans = import_captures([src] if args.batch else src, args.scanner, out, args.config)

@@ -40,7 +40,7 @@ def list_objects(specs: list[str]) -> tuple[list[tuple[str, str]], list[Path], b
             items.append(spec)
     stems = [("suzanne" if s.lower() == "suzanne" else Path(s).stem) for s in items]
     names = [f"{st}_{Path(s).suffix.lstrip('.').lower()}" if stems.count(st) > 1 else st for st, s in zip(stems, items)]
-    _unique(names, "MESH")
+    unique_names(names, "MESH")
     return list(zip(names, items)), folders, bool(folders) or len(items) > 1
 
 
@@ -63,7 +63,7 @@ def list_results(dirs) -> tuple[list[tuple[str, str]], bool, Path | None]:
                 raise
         items += [(p.name, str(p)) for p in found]
         home = d if len(dirs) == 1 else None
-    _unique([n for n, _ in items], "DIR")
+    unique_names([n for n, _ in items], "DIR")
     return items, len(items) > 1 or home is not None, home
 
 
@@ -72,7 +72,8 @@ def _holds_scan(d: Path) -> bool:
     return (d / SCAN_JSON).exists() or any(d.glob(f"scan_*/{SCAN_JSON}"))
 
 
-def _unique(names: list[str], what: str) -> None:
+def unique_names(names: list[str], what: str) -> None:
+    """An input error when two inputs make the same object name (their result folders would clash)."""
     if len(set(names)) != len(names):
         dup = sorted({n for n in names if names.count(n) > 1})
         raise InputError(f"the same object is given twice: {dup}; expected each once", None, what)
