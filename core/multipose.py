@@ -27,13 +27,14 @@ from .cleanup import (LocalGap, clean_cloud, cloud_normals, fill_spacing, frame_
                       self_calibrate, stripe_support)
 from .cloud_builder import Cloud, CloudBuilder, floor_margin
 from .errors import InputError
-from .mesh_io import write_cloud
-from .meshing import build_mesh
+from .mesh_io import TriMesh, write_cloud
+from .meshing import build_mesh, remove_vertices
 from .presets import SCHEMA
 from .progress import Progress
 from .result_dir import base_report, finish, resolve_truth, scan_entry, write_meshes
 from .scan_format import MM_PER_UNIT, find_scans, load_scan, write_json_atomic
 from .timing import StageTimer
+from .triangulate import axial_radial
 
 MODES = SCHEMA["reconstruct"]["registration"][1]  # report2020: the 2020 report's Open3D registration, unvalidated
 POSE_CLOUD = "pose_cloud.npz"  # in scan_NN/: that pose's cleaned cloud, from a per-pose task
@@ -333,14 +334,7 @@ def _mesh_and_report(stage_dir, out_dir, pts, nrm, attrs, pose_id, keep, aligns,
             slot = np.searchsorted(keep, owner)  # position of each point's pose in `keep`
             gap = MergedGap(measured, slot, [gaps[k] for k in keep], [aligns[k].transform for k in keep])
             mesh = build_mesh(pts, nrm, settings, gap, support=None if support is None else support[:2])
-            # the object rests on the plate in the first pose: what a mesher puts below it is invented;
-            # its bottom, measured by a later pose, lies on the plate to within the noise, so only what
-            # lies lower than the plate margin goes (at < 0, a flat bottom lost every vertex measured a
-            # hair low: the fluted column's base, 6.6 % of its surface)
-            from .meshing import remove_vertices
-            from .triangulate import axial_radial
-            below = axial_radial(mesh.vertices, scans[0].turntable)[0] < -floor_margin(scans[0], settings)
-            mesh = remove_vertices(mesh, below)
+            mesh = rest_on_plate(mesh, scans[0].turntable, floor_margin(scans[0], settings))
         if len(mesh.faces) == 0:
             raise InputError(f"the mesher '{settings.get('mesher')}' produced no triangles from {len(pts)} points", out_dir)
         with timer.stage("write"):
@@ -357,6 +351,21 @@ def _mesh_and_report(stage_dir, out_dir, pts, nrm, attrs, pose_id, keep, aligns,
         write_json_atomic(stage_dir / "report.json", report)
         return report
     return finish(mesh, resolve_truth(truth_path, out_dir, scans[0]), report, stage_dir, timer, scans=scans)
+
+
+def rest_on_plate(mesh: TriMesh, turntable, margin: float) -> TriMesh:
+    """The merged mesh with nothing below the plate the object rests on in the first pose: a mesher
+    puts surface there (Poisson rounds a bottom edge measured sparsely by a later pose outwards and
+    down), but the object lies above the plate. Vertices up to `margin` below it (a bottom measured
+    a hair low: noise, registration) are moved up onto the plate along the axis, which never takes
+    a vertex farther from a surface that lies above the plate; what lies lower is removed with its
+    faces (invented: at a removal at 0, a flat bottom measured a hair low lost every vertex, the
+    fluted column's base, 6.6 % of its surface)."""
+    h = axial_radial(mesh.vertices, turntable)[0]
+    low = (h < 0) & (h >= -margin)
+    vertices = mesh.vertices.copy()
+    vertices[low] -= np.outer(h[low], turntable.axis)
+    return remove_vertices(TriMesh(vertices, mesh.faces), h < -margin)
 
 
 def _merged_checks(summaries, scan_dirs) -> dict:
