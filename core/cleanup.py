@@ -43,9 +43,10 @@ def fill_spacing(points, along: float, settings: dict) -> float | None:
     return max(along, poisson_cell(points, int(settings.get("poisson_depth", 9))))
 
 
-def stripe_support(points, frame, cut, normals, spacing: float, link: float, settings: dict):
+def stripe_support(points, frame, cut, normals, spacing: float, link: float, settings: dict, rows=None):
     """(points, normals) along each frame's stripe between samples more than 2 spacings apart
-    (cloud.along_stripes; segments up to `link`, the distance that joins neighbouring stripes), for
+    (cloud.along_stripes; segments up to `link`, the distance that joins neighbouring stripes, or
+    longer between adjacent image `rows` on a surface seen at a grazing angle), for
     the Poisson mesher (`reconstruct.fill_stripes`), and between consecutive frames' stripes where
     their tangent planes agree (cloud.across_stripes, `fill_between`, fill_spacing apart); with
     `fill_clean_only`, only between points not from cut stripe runs; None when both are off."""
@@ -53,7 +54,8 @@ def stripe_support(points, frame, cut, normals, spacing: float, link: float, set
     if not (settings.get("fill_stripes", False) or fill) or settings.get("mesher", "poisson") != "poisson":
         return None
     trusted = ~np.asarray(cut, bool) if settings.get("fill_clean_only", False) else None
-    parts = [cloudmod.along_stripes(points, frame, spacing, link, normals, trusted)] if settings.get("fill_stripes") else []
+    parts = [cloudmod.along_stripes(points, frame, spacing, link, normals, trusted, rows,
+                                    int(settings.get("pixel_skip", 1)))] if settings.get("fill_stripes") else []
     if fill:  # and between consecutive frames' stripes (`fill_between`)
         parts.append(cloudmod.across_stripes(points, frame, normals, fill, link, trusted))
     return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])

@@ -145,10 +145,18 @@ def stripe_neighbours(points: np.ndarray, groups: np.ndarray) -> tuple[np.ndarra
 
 
 def along_stripes(points: np.ndarray, groups: np.ndarray, spacing: float, max_length: float,
-                  normals: np.ndarray | None = None, trusted: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                  normals: np.ndarray | None = None, trusted: np.ndarray | None = None,
+                  rows: np.ndarray | None = None, row_step: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """Points on the segments joining each point to the next sample of its stripe
     (stripe_neighbours), `spacing` apart, for segments longer than FILL_FROM x spacing and at most
-    `max_length` (longer ones cross a depth jump), with normals interpolated between the ends'.
+    `max_length` (longer ones may cross a depth jump), with normals interpolated between the ends'.
+    With `rows` (each point's image row, `row_step` apart) and normals, a longer segment is filled
+    too where its two samples lie in adjacent image rows (the stripe was seen in every row between
+    them) and it lies within MAX_TURN_DEG of both ends' tangent planes: a surface seen at a grazing
+    angle, where one image row spans many point spacings; across a jump in depth the segment runs
+    along the camera's ray, into the faces on both sides. (`max_length` is the distance that joins
+    neighbouring frames' stripes: it shrinks with the turntable step, so without this a scan with
+    twice the frames lost the inside of a vase's neck that every other one of its frames covered.)
 
     Where the camera sees the surface at a grazing angle, as inside a vase's neck through its
     opening, consecutive image rows land several point spacings apart on the surface: the stripe
@@ -161,7 +169,10 @@ def along_stripes(points: np.ndarray, groups: np.ndarray, spacing: float, max_le
     j, d = stripe_neighbours(points, groups)
     i = np.arange(len(j))
     first = (j < 0) | (j[np.maximum(j, 0)] != i) | (i < j)  # a mutual pair once
-    ok = (d > FILL_FROM * spacing) & (d <= max_length) & first
+    short = d <= max_length
+    if rows is not None and normals is not None:
+        short |= _grazing_run(points, np.asarray(normals, float), np.asarray(rows), j, d, row_step)
+    ok = (d > FILL_FROM * spacing) & short & first
     if trusted is not None:
         trusted = np.asarray(trusted, bool)
         ok &= trusted & trusted[np.maximum(j, 0)]
@@ -176,6 +187,22 @@ def along_stripes(points: np.ndarray, groups: np.ndarray, spacing: float, max_le
     n = np.asarray(normals, float)
     nn = (1 - t)[:, None] * n[seg] + t[:, None] * n[j[seg]]
     return out, nn / np.maximum(np.linalg.norm(nn, axis=1, keepdims=True), 1e-300)
+
+
+def _grazing_run(points, normals, rows, j, d, row_step: int) -> np.ndarray:
+    """Per point: its stripe neighbour j lies in the adjacent image row and the segment to it within
+    MAX_TURN_DEG of both points' tangent planes (along_stripes)."""
+    out = np.zeros(len(points), bool)
+    has = np.flatnonzero((j >= 0) & np.isfinite(d) & (d > 0))
+    if not has.size:
+        return out
+    k = j[has]
+    u = (points[k] - points[has]) / d[has, None]
+    sin_turn = np.sin(np.radians(MAX_TURN_DEG))
+    out[has] = ((np.abs(rows[k] - rows[has]) <= row_step)
+                & (np.abs(np.einsum("ij,ij->i", normals[has], u)) <= sin_turn)
+                & (np.abs(np.einsum("ij,ij->i", normals[k], u)) <= sin_turn))
+    return out
 
 
 def _pieces(length: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray]:

@@ -38,7 +38,7 @@ from .triangulate import axial_radial
 
 MODES = SCHEMA["reconstruct"]["registration"][1]  # report2020: the 2020 report's Open3D registration, unvalidated
 POSE_CLOUD = "pose_cloud.npz"  # in scan_NN/: that pose's cleaned cloud, from a per-pose task
-POSE_CLOUD_VERSION = 1
+POSE_CLOUD_VERSION = 2  # 2: support along grazing stripes (cloud.along_stripes rows)
 _CLOUD_FIELDS = ("points", "viewpoints", "confidence", "laser_id", "frame", "row", "cut")
 
 
@@ -126,7 +126,7 @@ def _cleaned(builder, scan, raw, settings: dict, skip: int) -> CleanedPose:
     along = cloudmod.mean_spacing(c.points)
     gap = LocalGap(scan, along, frame_step_rad(scan, skip), fill_spacing(c.points, along, settings))
     with part.stage("filter"):
-        support = stripe_support(c.points, c.frame, c.cut, nrm, gap.along, link, settings)
+        support = stripe_support(c.points, c.frame, c.cut, nrm, gap.along, link, settings, c.row)
     return CleanedPose(c, nrm, gap, support, {"detected": builder.points_detected, **n_counts}, selfcal or None,
                        builder.frames_done, builder.checks.summary(scan), dict(part.seconds))
 

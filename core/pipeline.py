@@ -92,7 +92,8 @@ def reconstruct(source, preset: dict, out_dir=None, truth_path=None, progress_st
         order = [f.index for f in scan.frames[::skip]]
         mesh = build_mesh(cloud.points, normals, settings, gap,
                           grid=(cloud.frame, cloud.row, order, int(settings.get("pixel_skip", 1)), full_turn(scan)),
-                          support=stripe_support(cloud.points, cloud.frame, cloud.cut, normals, gap.along, link, settings))
+                          support=stripe_support(cloud.points, cloud.frame, cloud.cut, normals, gap.along, link,
+                                                 settings, cloud.row))
     if len(mesh.faces) == 0:
         raise InputError(f"the mesher '{settings.get('mesher')}' produced no triangles from {len(cloud)} points", scan_dir)
     with OutputSet(out_dir) as staged:  # all result files move in together, or none
