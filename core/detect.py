@@ -38,6 +38,11 @@ AT_PEAK = 0.95
 # it keeps at least exp(-1.5^2 / 2) = 0.32 of it one pixel further); one that fades out (a dim
 # stripe at grazing incidence, just above the threshold) is kept
 CUT_FRACTION = 0.05
+# a stripe's profile across it has one maximum: a run whose intensity falls inside it below this
+# fraction of the lower of its maxima on the two sides holds two stripes (where the stripe on an
+# edge meets the stripe on the surface behind that edge), and its centre of gravity lies between
+# them (the bird bath turned on its side: such runs at its rim lay 0.3-0.9 % of L off the surface)
+DIP_FRACTION = 0.5
 
 
 @dataclass(frozen=True)
@@ -166,12 +171,13 @@ def subpixel_runs(idx: np.ndarray, val: np.ndarray, shape: tuple[int, int], thre
     h, w = shape
     if idx.size == 0:
         return StripePoints.empty()
+    val = np.asarray(val).astype(np.float64)
+    idx, val, split = _split_at_dips(idx, val, w)
     row, col = np.divmod(idx, w)
     # a run starts where the next above-threshold pixel is not the right neighbour in the same row
     new = np.ones(idx.size, bool)
     new[1:] = (np.diff(idx) != 1) | (np.diff(row) != 0)
     starts = np.flatnonzero(new)
-    val = np.asarray(val).astype(np.float64)
     wgt = val - threshold
     s0 = np.add.reduceat(wgt, starts)
     s1 = np.add.reduceat(wgt * col, starts)
@@ -179,7 +185,9 @@ def subpixel_runs(idx: np.ndarray, val: np.ndarray, shape: tuple[int, int], thre
     width = np.diff(np.append(starts, idx.size))
     centre = s1 / s0 + 0.5  # pixel index -> continuous u of the pixel centre
     keep = (width >= min_width) & (width <= max_width)
-    cut = np.zeros(keep.size, bool)
+    # a run beside a dip taken out holds light of the other stripe in its flank, and one of the
+    # two is usually a stripe cut by the edge: cut
+    cut = np.isin(idx[starts] - 1, split) | np.isin(idx[starts + width - 1] + 1, split)
     if keep.any():  # one-sided (the peak at one end of the run only) and cut there by an edge
         ends = starts + width - 1
         at_start, at_end = val[starts] >= AT_PEAK * peak, val[ends] >= AT_PEAK * peak
@@ -191,7 +199,11 @@ def subpixel_runs(idx: np.ndarray, val: np.ndarray, shape: tuple[int, int], thre
             outside = np.zeros(one.size)
             if intensity_at is not None and inside.any():
                 outside[inside] = intensity_at(past[inside])
-            c1 = one[outside < CUT_FRACTION * peak[one]]
+            # cut: nothing past the peak end, or another stripe right past it (a dip between the two,
+            # a pixel under the threshold or one taken out by _split_at_dips)
+            pc2 = np.where(at_end[one], pc + 1, pc - 1)
+            beside = np.isin(np.where(at_end[one], past + 1, past - 1), idx) & (pc2 >= 0) & (pc2 < w)
+            c1 = one[(outside < CUT_FRACTION * peak[one]) | beside | np.isin(past, split)]
             cut[c1] = True
             if flank_drop > 0:  # the flank of a stripe cut near its centre: its centre of gravity is off
                 far = np.where(at_end[c1], val[starts[c1]], val[ends[c1]])  # the run's other end
@@ -206,6 +218,28 @@ def subpixel_runs(idx: np.ndarray, val: np.ndarray, shape: tuple[int, int], thre
         rows, u, peak, cut = rows[rows_keep], u[rows_keep], peak[rows_keep], cut[rows_keep]
     confidence = np.clip((peak - threshold) / max(threshold, 1e-6), 0.0, 1.0)
     return StripePoints((rows * row_step).astype(np.int32), u, confidence, cut)
+
+
+def _split_at_dips(idx: np.ndarray, val: np.ndarray, w: int):
+    """Above-threshold pixels (sorted flat indices, intensities) without the dips that split a run
+    into two stripes (DIP_FRACTION of the lower maximum on either side, within the run), and the
+    flat indices of the dips taken out."""
+    row = idx // w
+    new = np.ones(idx.size, bool)
+    new[1:] = (np.diff(idx) != 1) | (np.diff(row) != 0)
+    run = np.cumsum(new) - 1
+    big = float(val.max()) + 1.0
+    left = np.maximum.accumulate(val + run * big) - run * big  # running maximum within each run
+    rrun = run[::-1].max() - run[::-1]
+    right = (np.maximum.accumulate(val[::-1] + rrun * big) - rrun * big)[::-1]
+    ends = np.append(new[1:], True)
+    inner = ~new & ~ends
+    left_excl, right_excl = np.roll(left, 1), np.roll(right, -1)  # the maxima strictly before / after
+    prev, nxt = np.roll(val, 1), np.roll(val, -1)
+    dip = inner & (val <= prev) & (val <= nxt) & (val < DIP_FRACTION * np.minimum(left_excl, right_excl))
+    if not dip.any():
+        return idx, val, idx[:0]
+    return idx[~dip], val[~dip], idx[dip]
 
 
 def _continuity(rows, u, width, w, max_jump, min_support):

@@ -213,3 +213,41 @@ def test_cut_flank_drop_drops_cut_runs_rising_from_low_and_keeps_the_others_flag
                                                    "cut_flank_drop": drop})
         assert set(found.rows) == rows
         assert np.array_equal(found.cut_flags(), found.rows < 20)
+
+
+def test_two_stripes_in_one_run_are_split_and_flagged_not_averaged():
+    """Where the stripe on an edge meets the stripe on the surface behind it, a row holds two
+    profiles side by side, merged into one run with a dip between them. The run's centre of gravity
+    would lie between the two stripes; instead each side is its own run, flagged as cut (it holds
+    the other's light in its flank), and a single profile with noise on it is neither split nor
+    flagged."""
+    x = np.arange(60, dtype=float)
+    rows = 12
+    img = np.zeros((rows, 60, 3), np.float32)
+    img[:, :, 0] = np.clip(0.9 * np.exp(-0.5 * ((x - 20.0) / 0.8) ** 2)
+                           + 1.2 * np.exp(-0.5 * ((x - 24.0) / 0.8) ** 2), 0, 1)
+    found = detect_subpixel(stripe_intensity(img), threshold=0.08, min_support=0)
+    assert len(found) == 2 * rows and found.cut_flags().all()
+    u = np.sort(found.u.reshape(rows, 2), axis=1)
+    assert np.abs(u[:, 0] - 20.5).max() < 0.1 and np.abs(u[:, 1] - 24.5).max() < 0.1
+    rng = np.random.default_rng(0)
+    single = np.zeros((rows, 60, 3), np.float32)
+    single[:, :, 0] = np.clip(1.5 * np.exp(-0.5 * ((x - 30.0) / 2.0) ** 2), 0, 1) * rng.uniform(0.8, 1.0, (rows, 60))
+    one = detect_subpixel(stripe_intensity(single), threshold=0.08, min_support=0)
+    assert len(one) == rows and not one.cut_flags().any()
+    assert np.abs(one.u - 30.5).max() < 0.3
+
+
+def test_the_flank_of_a_stripe_cut_beside_another_stripe_is_flagged():
+    """The bird bath's rim (frame 216 of its side pose, row 383): the near stripe cut at its peak
+    by the rim, one pixel under the threshold (but not dark: more than CUT_FRACTION of the flank's
+    dim peak), then the stripe on the surface behind. The flank rises to an edge and stops beside
+    another stripe: cut, like the far stripe's run, which starts at its peak."""
+    img = np.zeros((8, 40, 3), np.float32)
+    img[:, 10:18, 0] = [0.01, 0.12, 0.33, 0.04, 0.98, 0.98, 0.37, 0.02]
+    found = detect_subpixel(stripe_intensity(img), threshold=0.08, min_support=0)
+    assert len(found) == 16 and found.cut_flags().all()
+    img[:, 13, 0] = 0.0  # whole profiles apart are not cut
+    img[:, 10:13, 0] = [0.12, 0.33, 0.12]
+    img[:, 14:18, 0] = [0.0, 0.5, 0.98, 0.37]
+    assert not detect_subpixel(stripe_intensity(img), threshold=0.08, min_support=0).cut_flags().any()
