@@ -214,7 +214,12 @@ def subpixel_runs(idx: np.ndarray, val: np.ndarray, shape: tuple[int, int], thre
         keep &= ~cut
     rows, u, peak, width, cut = row[starts][keep], centre[keep], peak[keep], width[keep], cut[keep]
     if rows.size and min_support > 0 and h > 1:
-        rows_keep = _continuity(rows, u, width, w, max_jump, min_support)
+        support = _continuity(rows, u, width, w, max_jump)
+        # a stripe's last row where it ends in the image (an edge or a shadow cuts it along its
+        # length): the row is lit over part of its height only, so its centre is off (the bust's
+        # side pose: 95th percentile 0.28-0.35 % of L off the truth against 0.06-0.09 % inside)
+        cut = cut | ((support < 2) & (rows > 0) & (rows < h - 1))  # not where the image cuts it
+        rows_keep = support >= min_support
         rows, u, peak, cut = rows[rows_keep], u[rows_keep], peak[rows_keep], cut[rows_keep]
     confidence = np.clip((peak - threshold) / max(threshold, 1e-6), 0.0, 1.0)
     return StripePoints((rows * row_step).astype(np.int32), u, confidence, cut)
@@ -242,11 +247,12 @@ def _split_at_dips(idx: np.ndarray, val: np.ndarray, w: int):
     return idx[~dip], val[~dip], idx[dip]
 
 
-def _continuity(rows, u, width, w, max_jump, min_support):
-    """Keep runs that have a run in an adjacent row whose pixels come within max_jump px of theirs:
-    centres at most max_jump + (width_a - 1)/2 + (width_b - 1)/2 apart (rows sorted, then u). A
-    stripe running steeply across the image (inside a vase's neck seen through its opening) moves
-    by about a run's width from row to row; an isolated speck has no run near it."""
+def _continuity(rows, u, width, w, max_jump):
+    """Per run, how many of the two adjacent rows (0, 1 or 2) hold a run whose pixels come within
+    max_jump px of its own: centres at most max_jump + (width_a - 1)/2 + (width_b - 1)/2 apart
+    (rows sorted, then u). A stripe running steeply across the image (inside a vase's neck seen
+    through its opening) moves by about a run's width from row to row; an isolated speck has no run
+    near it (0); a stripe's last row has one (1)."""
     half = 0.5 * (np.asarray(width, float) - 1)
     reach = max_jump + half + half.max()  # the farthest any neighbour can be
     stride = w + 4 * reach.max() + 8  # one row's keys never reach the next row's
@@ -262,7 +268,7 @@ def _continuity(rows, u, width, w, max_jump, min_support):
         other = np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n) + np.repeat(lo, n)
         near = np.abs(u[who] - u[other]) <= max_jump + half[who] + half[other]
         support += np.bincount(who[near], minlength=rows.size) > 0
-    return support >= min_support
+    return support
 
 
 def detect_report2020(intensity: np.ndarray, threshold: float = 140.0, window: int = 5,

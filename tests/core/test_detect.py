@@ -212,7 +212,9 @@ def test_cut_flank_drop_drops_cut_runs_rising_from_low_and_keeps_the_others_flag
         found = detect_frame(RawFrame(img, 1.0), {"detector": "subpixel", "threshold": 0.05, "min_width": 2,
                                                    "cut_flank_drop": drop})
         assert set(found.rows) == rows
-        assert np.array_equal(found.cut_flags(), found.rows < 20)
+        # and the whole profile's first row, where its stripe starts in the image (its last is the
+        # image's last row, where the image cuts it)
+        assert np.array_equal(found.cut_flags(), found.rows <= 20)
 
 
 def test_two_stripes_in_one_run_are_split_and_flagged_not_averaged():
