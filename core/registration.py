@@ -168,16 +168,31 @@ def _workers(n: int) -> int:
     return -1 if n > 20_000 else 1
 
 
+def matches(p: np.ndarray, tree: cKDTree, tgt_n: np.ndarray, max_dist: float,
+            p_n: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(mask, index): the nearest target point of each point p within max_dist; with the points'
+    normals p_n, only where both face the same side (their normals less than 90 degrees apart).
+    Every sample is seen from outside, its normal oriented towards the camera that saw it, so two
+    poses' samples of one surface face the same way; the two faces of a thin plate face opposite
+    ways and must not be matched (a plaque turned over: its bottom was pulled onto its top)."""
+    d, j = tree.query(p, distance_upper_bound=max_dist, workers=_workers(len(p)))
+    ok = np.isfinite(d)
+    if p_n is not None:
+        ok[ok] = np.einsum("ij,ij->i", p_n[ok], tgt_n[j[ok]]) > 0.0
+    return ok, j
+
+
 def icp(src: np.ndarray, tgt: np.ndarray, tgt_n: np.ndarray, init: np.ndarray, max_dist: float,
-        iterations: int = 40, tree: cKDTree | None = None, tol: float = 1e-5) -> np.ndarray:
+        iterations: int = 40, tree: cKDTree | None = None, tol: float = 1e-5,
+        src_n: np.ndarray | None = None) -> np.ndarray:
     """Point-to-plane ICP (Gauss-Newton, linearised rotation) of src onto (tgt, tgt_n) from init,
-    until a step turns by less than `tol` radians (and moves by less than tol x max_dist / 0.01)."""
+    until a step turns by less than `tol` radians (and moves by less than tol x max_dist / 0.01).
+    With the source normals src_n, only points facing the same side are matched (`matches`)."""
     tree = tree or cKDTree(tgt)
     m = init.copy()
     for _ in range(iterations):
         p = apply(m, src)
-        d, j = tree.query(p, distance_upper_bound=max_dist, workers=_workers(len(p)))
-        ok = np.isfinite(d)
+        ok, j = matches(p, tree, tgt_n, max_dist, None if src_n is None else src_n @ m[:3, :3].T)
         if ok.sum() < 6:
             break
         p, q, n = p[ok], tgt[j[ok]], tgt_n[j[ok]]
@@ -194,41 +209,54 @@ def icp(src: np.ndarray, tgt: np.ndarray, tgt_n: np.ndarray, init: np.ndarray, m
     return m
 
 
-def residuals(src: np.ndarray, tree: cKDTree, tgt_n: np.ndarray, m: np.ndarray, max_dist: float) -> np.ndarray:
-    """|point-to-plane distance| of each src point (moved by m) with a target point within max_dist."""
+def residuals(src: np.ndarray, tree: cKDTree, tgt_n: np.ndarray, m: np.ndarray, max_dist: float,
+              src_n: np.ndarray | None = None) -> np.ndarray:
+    """|point-to-plane distance| of each src point (moved by m) with a target point within max_dist
+    (facing the same side, given src_n: `matches`)."""
     p = apply(m, src)
-    d, j = tree.query(p, distance_upper_bound=max_dist, workers=_workers(len(p)))
-    ok = np.isfinite(d)
+    ok, j = matches(p, tree, tgt_n, max_dist, None if src_n is None else src_n @ m[:3, :3].T)
     return np.abs(np.einsum("ij,ij->i", p[ok] - tree.data[j[ok]], tgt_n[j[ok]]))
 
 
-def fit_quality(src: np.ndarray, tree: cKDTree, tgt_n: np.ndarray, m: np.ndarray, max_dist: float) -> tuple[float, float]:
-    """(fitness: fraction of src points with a target point within max_dist; RMSE of their distances
-    to the target's tangent planes: point-to-plane, so it does not grow with the stripe spacing)."""
-    r = residuals(src, tree, tgt_n, m, max_dist)
+def fit_quality(src: np.ndarray, tree: cKDTree, tgt_n: np.ndarray, m: np.ndarray, max_dist: float,
+                src_n: np.ndarray | None = None) -> tuple[float, float]:
+    """(fitness: fraction of src points with a target point within max_dist (facing the same side,
+    given src_n); RMSE of their distances to the target's tangent planes: point-to-plane, so it does
+    not grow with the stripe spacing)."""
+    r = residuals(src, tree, tgt_n, m, max_dist, src_n)
     if not len(r):
         return 0.0, float("inf")
     return float(len(r) / max(1, len(src))), float(np.sqrt(np.mean(r * r)))
 
 
 class Refiner:
-    """Multi-scale ICP onto one target, its downsampled levels and k-d trees built once."""
+    """Multi-scale ICP onto one target, its downsampled levels and k-d trees built once.
+    `same_side` (the default): only samples facing the same side are matched, in the ICP and in the
+    fitness and residuals it is judged by (`matches`); False: any two samples, for a surface seen
+    from both sides (a sheet with no thickness, turned over: its two poses see its two faces)."""
 
-    def __init__(self, src: PoseCloud, tgt: PoseCloud, L: float):
-        self.L = L
+    def __init__(self, src: PoseCloud, tgt: PoseCloud, L: float, same_side: bool = True):
+        self.L, self.same_side = L, same_side
         self.levels = []
         for voxel, dist, iterations, tol in ICP_LEVELS:
-            s, _ = src.down(voxel * L)
+            s, sn = src.down(voxel * L)
             t, tn = tgt.down(voxel * L)
-            self.levels.append((s, t, tn, cKDTree(t), dist * L, iterations, tol))
-        self.final_src, _, self.final_n, self.final_tree, _, _, _ = self.levels[-1]
+            self.levels.append((s, sn if same_side else None, t, tn, cKDTree(t), dist * L, iterations, tol))
+        self.final_src, self.final_src_n, _, self.final_n, self.final_tree = self.levels[-1][:5]
+
+    def residuals(self, m: np.ndarray) -> np.ndarray:
+        """The alignment m's residuals at the finest level and FINAL_DISTANCE (`residuals`)."""
+        return residuals(self.final_src, self.final_tree, self.final_n, m, FINAL_DISTANCE * self.L, self.final_src_n)
+
+    def quality(self, m: np.ndarray) -> tuple[float, float]:
+        """(fitness, RMSE) of the alignment m at the finest level and FINAL_DISTANCE (`fit_quality`)."""
+        return fit_quality(self.final_src, self.final_tree, self.final_n, m, FINAL_DISTANCE * self.L, self.final_src_n)
 
     def refine(self, init: np.ndarray, levels: slice = slice(None)) -> tuple[np.ndarray, float, float]:
         m = init
-        for s, t, tn, tree, dist, iterations, tol in self.levels[levels]:
-            m = icp(s, t, tn, m, dist, iterations, tree=tree, tol=tol)
-        fit, rmse = fit_quality(self.final_src, self.final_tree, self.final_n, m, FINAL_DISTANCE * self.L)
-        return m, fit, rmse
+        for s, sn, t, tn, tree, dist, iterations, tol in self.levels[levels]:
+            m = icp(s, t, tn, m, dist, iterations, tree=tree, tol=tol, src_n=sn)
+        return (m, *self.quality(m))
 
 
 def centre_shift(src: np.ndarray, tgt: np.ndarray, rot: np.ndarray) -> np.ndarray:
@@ -326,9 +354,11 @@ def symmetry_probes(m: np.ndarray, tgt: PoseCloud) -> list:
 
 def register_pair(src: PoseCloud, tgt: PoseCloud, nominal: np.ndarray | None = None, seed: int = 0,
                   L: float | None = None) -> Alignment:
-    """src pose -> tgt pose, validated. `nominal`: the known rotation (None: global registration)."""
+    """src pose -> tgt pose, validated. `nominal`: the known rotation (None: global registration).
+    Samples are matched only where they face the same side (`Refiner`); when no alignment so
+    found passes, any two samples are matched (a sheet with no thickness turned over shows its
+    other face) and that alignment is kept if it passes."""
     L = L or longest_axis(tgt.points)
-    refiner = Refiner(src, tgt, L)
     if nominal is not None:
         method, inits = "nominal+icp", nominal_hypotheses(src, tgt, nominal)
     else:
@@ -337,7 +367,23 @@ def register_pair(src: PoseCloud, tgt: PoseCloud, nominal: np.ndarray | None = N
         return Alignment(np.eye(4), 0.0, float("inf"), method, "failed", "no hypothesis: too few feature matches")
     if nominal is None:  # no prior: look for the equally good alignments of a symmetric object
         inits = inits + symmetry_probes(inits[0], tgt)
-    # coarse levels for every hypothesis, the fine ones for those that stay distinct
+    refiner = Refiner(src, tgt, L)
+    a = validate(refine_hypotheses(refiner, inits), src, tgt, refiner, L, method)
+    if a.status != "failed":
+        return a
+    refiner = Refiner(src, tgt, L, same_side=False)
+    b = validate(refine_hypotheses(refiner, inits), src, tgt, refiner, L, method + " (both sides)")
+    if b.status == "failed":
+        return a
+    b.message = "; ".join(x for x in (b.message, "matched across the surface's two sides (the poses see its two faces: "
+                                                  f"a sheet); facing the same side it failed: {a.message}") if x)
+    return b
+
+
+def refine_hypotheses(refiner: "Refiner", inits: list) -> list:
+    """The distinct refined hypotheses (transform, fitness, RMSE), best fitness first: the coarse
+    levels for every initial guess, the next for those that stay distinct, the finest only for
+    those that could still be the best or its equal."""
     coarse = []
     for m in (refiner.refine(m, slice(0, 2))[0] for m in inits):
         if all(rotation_angle_deg(m[:3, :3].T @ c[:3, :3]) > AMBIGUOUS_DEG for c in coarse):
@@ -352,7 +398,7 @@ def register_pair(src: PoseCloud, tgt: PoseCloud, nominal: np.ndarray | None = N
     for h in refined:
         if all(rotation_angle_deg(h[0][:3, :3].T @ d[0][:3, :3]) > AMBIGUOUS_DEG for d in distinct):
             distinct.append(h)
-    return validate(distinct, src, tgt, refiner, L, method)
+    return distinct
 
 
 def surface_difference(points: np.ndarray, normals: np.ndarray, m_a: np.ndarray, m_b: np.ndarray,
@@ -454,7 +500,7 @@ def validate(distinct: list, src: PoseCloud, tgt: PoseCloud, refiner: "Refiner",
              "rotation_from_best_deg": rotation_angle_deg(chosen[0][:3, :3].T @ h[0][:3, :3]),
              "equivalent": any(h is e for e in equivalent), "chosen": h is chosen,
              "ruled_out_by_feature": id(h) in ruled_out} for h in distinct]
-    r = residuals(refiner.final_src, refiner.final_tree, refiner.final_n, chosen[0], FINAL_DISTANCE * L)
+    r = refiner.residuals(chosen[0])
     median = float(np.median(r)) if len(r) else float("inf")
     a = Alignment(chosen[0], chosen[1], chosen[2], method, "ok", hypotheses=hyps, noise=noise, median=median,
                   noise_median=noise_median)

@@ -158,7 +158,7 @@ def test_a_wrong_pose_fails_against_the_clouds_own_noise():
         turned = rotation_about_axis(turn, np.array([1.0, 1.0, 0.0]) / np.sqrt(2))
         m[:3, :3] = turned @ m[:3, :3]  # turned about the placed cloud's centre, and moved
         m[:3, 3] = turned @ (m[:3, 3] - c) + c + shift * L * np.ones(3) / np.sqrt(3.0)  # off every face
-        fit, rmse = R.fit_quality(refiner.final_src, refiner.final_tree, refiner.final_n, m, R.FINAL_DISTANCE * L)
+        fit, rmse = refiner.quality(m)
         a = R.validate([(m, fit, rmse)], src, tgt, refiner, L, "test")
         assert a.status == "failed" and "between neighbouring stripes" in a.message, (turn, shift, a.message)
 
