@@ -175,6 +175,55 @@ def test_a_noisy_detailed_surface_passes_where_a_fixed_limit_failed():
     assert errors(a, true, noisy[1])["rotation_error_deg"] < 0.5
 
 
+def seen_clouds(mesh, label, turn, two_sided=False):
+    """As pose_clouds, but each pose's cloud is what the scanner sees of it: the samples the
+    scannable-surface model (core.scannable, the default rig, 100 frames) finds scannable, off the
+    plate. two_sided: a sheet seen from either side, each sample's normal towards the side seen."""
+    from turntable_scanner.core.presets import load_preset, with_overrides
+    from turntable_scanner.core.scannable import pose_coverage
+    cov = pose_coverage(with_overrides(load_preset("default"), **{"capture.frames": 100}))
+    m0 = P.placement(mesh.vertices, np.eye(3))
+    m1 = P.placement(mesh.vertices, P.rotation_from_label(label), turn)
+    out = []
+    for m, s in ((m0, 0), (m1, 1)):
+        p, n = sample_faces_with_normals(mesh, 20000, s)
+        placed = TriMesh(R.apply(m, mesh.vertices), mesh.faces)
+        p, n = R.apply(m, p), n @ m[:3, :3].T
+        front = cov(placed, p, n)
+        back = cov(placed, p, -n) & ~front if two_sided else np.zeros(len(p), bool)
+        n = np.where(back[:, None], -n, n)
+        keep = (front | back) & (p[:, 2] > 0.002)
+        out.append(R.PoseCloud(p[keep], n[keep]))
+    return out[0], out[1], m0 @ np.linalg.inv(m1), P.nominal_transform(P.rotation_from_label(label), np.eye(3))
+
+
+@pytest.mark.parametrize("label", ["y-135", "x-135"])
+def test_a_plaque_turned_over_registers_its_sides_apart(label):
+    """A 12 mm plaque turned over: the later pose sees its bottom and walls, the first its top
+    (the relief) and walls. Matched regardless of the side they face, the coarse ICP levels (18 mm
+    correspondences) pull the bottom onto the top: from the true pose itself it slides 8 % of L
+    (the plate's thickness) and fails. Matched only where the samples face the same side, it is ok
+    within 0.2 degrees of the truth."""
+    tgt, src, true, nominal = seen_clouds(PR.relief_plaque(spacing=0.003), label, 6.0)
+    L = R.longest_axis(tgt.points)
+    slid = R.Refiner(src, tgt, L, same_side=False).refine(true)[0]
+    assert errors(R.Alignment(slid, 0, 0, "", ""), true, src)["translation_error_pct_L"] > 5.0
+    a = R.register_pair(src, tgt, nominal)
+    e = errors(a, true, src)
+    assert a.status == "ok" and a.method == "nominal+icp", a.message
+    assert e["rotation_error_deg"] < 0.2 and e["translation_error_pct_L"] < 0.05, e
+
+
+def test_a_sheet_turned_over_is_matched_across_its_two_sides():
+    """An open one-sided sheet turned over shows its other face: facing the same side, the poses
+    hardly overlap (failed); matched across the two sides, it is ok and right."""
+    tgt, src, true, nominal = seen_clouds(PR.shell_open(spacing=0.003), "x180", 6.0, two_sided=True)
+    a = R.register_pair(src, tgt, nominal)
+    e = errors(a, true, src)
+    assert a.status == "ok" and a.method.endswith("(both sides)") and "facing the same side it failed" in a.message
+    assert e["rotation_error_deg"] < 0.2, e
+
+
 def test_three_poses_go_through_the_pose_graph():
     mesh = steps()
     c0, c1, t1, n1 = pose_clouds(mesh, "x180", 5.0)
