@@ -29,6 +29,12 @@ FIXED_PLANS = {1: [], 2: ["x180"], 3: ["x180", "x90"]}
 AUTO_CANDIDATES = ("x180", "x90", "x-90", "y90", "y-90", "x45", "x-45", "y45", "y-45", "x135", "x-135", "y135", "y-135")
 AUTO_MIN_GAIN_PCT = 0.25  # stop when the best candidate adds less than this (percent of the area)
 AUTO_SAMPLES = 20_000
+# auto: a candidate is skipped when the surface both it and the first pose scan holds less than
+# this share of the whole surface's point-to-plane constraint on some motion (`overlap_share`): the
+# registration could not fix that motion (a 12 mm plaque upside down: they share its walls only,
+# which leave the slide along them free, share 0; every other candidate of the 13 objects measured
+# 0.001-0.72)
+AUTO_MIN_OVERLAP_SHARE = 1e-4
 
 _TERM = re.compile(r"([xyzXYZ])([+-]?\d+(?:\.\d+)?)")
 
@@ -117,21 +123,46 @@ def plan_poses(mesh: TriMesh, spec, seed: int = 0, coverage=None) -> list[Pose]:
     pts, nrm = sample_faces_with_normals(mesh, AUTO_SAMPLES, seed)
     nrm = outward(mesh) * nrm
     seen = coverage(*_placed(mesh, pts, nrm, poses[0].placement))
+    first, whole = seen.copy(), constraint(pts, nrm, np.ones(len(pts), bool))
     while len(poses) < MAX_POSES and not seen.all():
         turn = float(rng.uniform(-IN_PLANE_TURN_DEG, IN_PLANE_TURN_DEG))
         best = None
         for lab in AUTO_CANDIDATES:
             r = rotation_from_label(lab)
             m = placement(v, r, turn)
-            gain = coverage(*_placed(mesh, pts, nrm, m)) & ~seen
+            here = coverage(*_placed(mesh, pts, nrm, m))
+            if overlap_share(constraint(pts, nrm, first & here), whole) < AUTO_MIN_OVERLAP_SHARE:
+                continue  # it could not be registered onto the first pose
+            gain = here & ~seen
             if best is None or gain.sum() > best[0].sum():  # first of equals: the order above
                 best = (gain, lab, r, m)
+        if best is None:
+            break
         gain, lab, r, m = best
         if 100.0 * gain.mean() < AUTO_MIN_GAIN_PCT:
             break
         seen |= gain
         poses.append(Pose(len(poses), lab, r, m, turn))
     return poses
+
+
+def constraint(points: np.ndarray, normals: np.ndarray, sel: np.ndarray) -> np.ndarray:
+    """6x6 point-to-plane information (J^T J, J = [(p - c) / L x n, n]; c the centroid and L the
+    longest axis of all the points) of the selected samples: how much they hold each small motion."""
+    c, L = points.mean(axis=0), float(np.ptp(points, axis=0).max()) or 1.0
+    j = np.concatenate([np.cross((points[sel] - c) / L, normals[sel]), normals[sel]], axis=1)
+    return j.T @ j
+
+
+def overlap_share(part: np.ndarray, whole: np.ndarray) -> float:
+    """The smallest share of the whole surface's constraint that `part` keeps on any motion the
+    whole surface constrains (the smallest generalized eigenvalue of (part, whole) there, 0..1):
+    0 when the part leaves a motion free; a motion the whole leaves free (a turn about a body of
+    revolution's axis: a symmetry, its alignments equivalent) does not count."""
+    d, vec = np.linalg.eigh(whole)
+    held = d > 1e-9 * d.max()
+    w = vec[:, held] / np.sqrt(d[held])
+    return float(np.linalg.eigvalsh(w.T @ part @ w)[0])
 
 
 def _placed(mesh: TriMesh, pts, nrm, m):

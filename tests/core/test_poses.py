@@ -78,3 +78,25 @@ def test_an_output_with_more_pose_folders_than_planned_is_refused(tmp_path):
     P.check_pose_dirs(tmp_path, 3)
     with pytest.raises(InputError, match="scan_02"):
         P.check_pose_dirs(tmp_path, 2)
+
+
+def test_auto_skips_a_pose_whose_overlap_with_the_first_leaves_a_motion_free(tiny_preset):
+    """A 12 mm plaque upside down shares only its walls with the first pose: they leave the slide
+    along them free (share 0), so registration cannot fix it; auto, which picked it at pose seeds
+    3 and 5 (its gain ties with the 135-degree tilts), takes a tilt instead. A body of revolution's
+    turn about its axis, free in every overlap, is a symmetry and does not count."""
+    from turntable_scanner.core import procedural as PR
+    from turntable_scanner.core.scannable import outward, pose_coverage
+    cov = pose_coverage(tiny_preset)
+    for make, low, high in ((PR.relief_plaque, ("x180",), ("y-135", "y135")), (PR.vase_revolution, (), ("x180", "x90"))):
+        mesh = make(spacing=0.004)
+        pts, nrm = sample_faces_with_normals(mesh, 5000, 0)
+        nrm = outward(mesh) * nrm
+        first = cov(*P._placed(mesh, pts, nrm, P.placement(mesh.vertices, np.eye(3))))
+        whole = P.constraint(pts, nrm, np.ones(len(pts), bool))
+        share = {lab: P.overlap_share(P.constraint(pts, nrm, first & cov(*P._placed(
+            mesh, pts, nrm, P.placement(mesh.vertices, P.rotation_from_label(lab))))), whole) for lab in low + high}
+        assert all(share[lab] < P.AUTO_MIN_OVERLAP_SHARE for lab in low), share
+        assert all(share[lab] > 100 * P.AUTO_MIN_OVERLAP_SHARE for lab in high), share
+    plan = P.plan_poses(PR.relief_plaque(spacing=0.004), "auto", seed=3, coverage=cov)
+    assert [p.label for p in plan[1:]] == ["y135"]
