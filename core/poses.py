@@ -7,9 +7,11 @@ not known to the reconstruction (the simulation records the true pose in scan.js
 evaluation only).
 
 `--poses` syntax: `1`, `2` (the second upside down), `3` (then on its side), `auto` (each next pose
-is the candidate rotation that makes the most of the still unscannable surface scannable, up to 3
-poses), or a comma-separated list of the rotations of the poses after the first, each a sequence of
-axis-angle terms applied left to right about the turntable's axes, e.g. `x180` or `x90,y90z45`.
+is the candidate rotation that makes the most of the still unscannable surface scannable, or, when
+none adds enough, that sees well the most surface seen so far only at a grazing angle; a candidate
+whose overlap with the first pose could not be registered is skipped; up to 3 poses), or a
+comma-separated list of the rotations of the poses after the first, each a sequence of axis-angle
+terms applied left to right about the turntable's axes, e.g. `x180` or `x90,y90z45`.
 """
 
 from __future__ import annotations
@@ -35,6 +37,13 @@ AUTO_SAMPLES = 20_000
 # which leave the slide along them free, share 0; every other candidate of the 13 objects measured
 # 0.001-0.72)
 AUTO_MIN_OVERLAP_SHARE = 1e-4
+# auto: a point counts as well seen when the camera and the laser see it at more than this cosine
+# from grazing; the detector loses the stripe before the scannable model's limit (MIN_COS 0.05): the
+# plaque's bottom missed in its turned pose is seen at a camera cosine of 0.08-0.39 (10th-90th
+# percentile, median 0.14), the rest of that face at 0.33-0.92; the vase's neck missed at a laser
+# cosine of 0.13 at the median. When no candidate adds AUTO_MIN_GAIN_PCT of scannable surface, the
+# next pose is the one that sees the most surface well that so far is seen only at a grazing angle
+AUTO_WELL_SEEN_COS = 0.2
 
 _TERM = re.compile(r"([xyzXYZ])([+-]?\d+(?:\.\d+)?)")
 
@@ -123,25 +132,33 @@ def plan_poses(mesh: TriMesh, spec, seed: int = 0, coverage=None) -> list[Pose]:
     pts, nrm = sample_faces_with_normals(mesh, AUTO_SAMPLES, seed)
     nrm = outward(mesh) * nrm
     seen = coverage(*_placed(mesh, pts, nrm, poses[0].placement))
+    well = coverage(*_placed(mesh, pts, nrm, poses[0].placement), min_cos=AUTO_WELL_SEEN_COS)
     first, whole = seen.copy(), constraint(pts, nrm, np.ones(len(pts), bool))
-    while len(poses) < MAX_POSES and not seen.all():
+    while len(poses) < MAX_POSES and not well.all():
         turn = float(rng.uniform(-IN_PLANE_TURN_DEG, IN_PLANE_TURN_DEG))
-        best = None
+        cands = []
         for lab in AUTO_CANDIDATES:
             r = rotation_from_label(lab)
             m = placement(v, r, turn)
-            here = coverage(*_placed(mesh, pts, nrm, m))
+            placed = _placed(mesh, pts, nrm, m)
+            here = coverage(*placed)
             if overlap_share(constraint(pts, nrm, first & here), whole) < AUTO_MIN_OVERLAP_SHARE:
                 continue  # it could not be registered onto the first pose
-            gain = here & ~seen
-            if best is None or gain.sum() > best[0].sum():  # first of equals: the order above
-                best = (gain, lab, r, m)
-        if best is None:
-            break
-        gain, lab, r, m = best
-        if 100.0 * gain.mean() < AUTO_MIN_GAIN_PCT:
-            break
-        seen |= gain
+            cands.append((lab, r, m, placed, here))
+        # the most still unscannable surface made scannable; when none adds enough, the most surface
+        # seen so far only at a grazing angle seen well (first of equals: the order above)
+        best = max(cands, key=lambda c: (c[4] & ~seen).sum(), default=None)
+        if best is not None and 100.0 * (best[4] & ~seen).mean() >= AUTO_MIN_GAIN_PCT:
+            lab, r, m, placed, here = best
+            good = coverage(*placed, min_cos=AUTO_WELL_SEEN_COS)
+        else:
+            scored = [(c, coverage(*c[3], min_cos=AUTO_WELL_SEEN_COS)) for c in cands]
+            pick = max(scored, key=lambda x: (x[1] & ~well).sum(), default=None)
+            if pick is None or 100.0 * (pick[1] & ~well).mean() < AUTO_MIN_GAIN_PCT:
+                break
+            (lab, r, m, placed, here), good = pick
+        seen |= here
+        well |= good
         poses.append(Pose(len(poses), lab, r, m, turn))
     return poses
 

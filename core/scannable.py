@@ -65,8 +65,10 @@ def _seen_from(point: np.ndarray, angles_deg: np.ndarray, turntable) -> np.ndarr
     return _turn(np.broadcast_to(point, (len(angles_deg), 3)), -np.asarray(angles_deg), turntable)
 
 
-def scannable_in_scan(mesh: TriMesh, points: np.ndarray, normals: np.ndarray, scan: Scan) -> np.ndarray:
-    """Bool per point (mesh, points and outward normals in this scan's object frame): scannable in this pose."""
+def scannable_in_scan(mesh: TriMesh, points: np.ndarray, normals: np.ndarray, scan: Scan,
+                      min_cos: float = MIN_COS) -> np.ndarray:
+    """Bool per point (mesh, points and outward normals in this scan's object frame): scannable in this
+    pose, seen by the camera and the laser at more than `min_cos` from grazing."""
     import open3d as o3d
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(o3d.core.Tensor(mesh.vertices.astype(np.float32)),
@@ -93,7 +95,7 @@ def scannable_in_scan(mesh: TriMesh, points: np.ndarray, normals: np.ndarray, sc
             to_eye, to_src = eye - p, src - p
             ce = np.einsum("ij,ij->i", n, to_eye) / np.linalg.norm(to_eye, axis=1)
             cl = np.einsum("ij,ij->i", n, to_src) / np.linalg.norm(to_src, axis=1)
-            facing = (ce > MIN_COS) & (cl > MIN_COS)
+            facing = (ce > min_cos) & (cl > min_cos)
             table_p = _turn(p, a, tt)  # the point in the table frame at angle a
             uv = project(table_p, cam)
             depth = (table_p - cam.center) @ cam.rotation[:, 2]
@@ -157,16 +159,17 @@ def scannable(truth: TriMesh, scans: list[Scan], points: np.ndarray | None = Non
 
 
 def pose_coverage(preset: dict):
-    """coverage(placed_mesh, points, normals) -> bool per point, for pose planning: the rig that the
-    capture would build around the placed mesh (core.rig_geometry), the preset's frames."""
+    """coverage(placed_mesh, points, normals, min_cos=MIN_COS) -> bool per point, for pose planning:
+    the rig that the capture would build around the placed mesh (core.rig_geometry), the preset's
+    frames."""
     from .rig_geometry import build_rig, image_size, place_on_turntable
     from .scan_format import turntable_frames
 
-    def coverage(placed: TriMesh, points, normals):
+    def coverage(placed: TriMesh, points, normals, min_cos: float = MIN_COS):
         _, radius, height = place_on_turntable(placed)
         w, h = image_size(preset)
         geo = build_rig(radius, height, w, h, preset["rig"])
         frames, _ = turntable_frames(int(preset["capture"].get("frames", 400)))
         scan = Scan(camera=geo.camera, lasers=[geo.laser], turntable=geo.turntable, frames=frames)
-        return scannable_in_scan(placed, points, normals, scan)
+        return scannable_in_scan(placed, points, normals, scan, min_cos)
     return coverage

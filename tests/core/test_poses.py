@@ -99,4 +99,16 @@ def test_auto_skips_a_pose_whose_overlap_with_the_first_leaves_a_motion_free(tin
         assert all(share[lab] < P.AUTO_MIN_OVERLAP_SHARE for lab in low), share
         assert all(share[lab] > 100 * P.AUTO_MIN_OVERLAP_SHARE for lab in high), share
     plan = P.plan_poses(PR.relief_plaque(spacing=0.004), "auto", seed=3, coverage=cov)
-    assert [p.label for p in plan[1:]] == ["y135"]
+    assert plan[1].label == "y135"
+
+
+def test_auto_adds_a_pose_that_sees_well_what_was_seen_only_at_a_grazing_angle():
+    """The plaque turned y-135 makes all but 0.1 % of it scannable, but part of its bottom only at a
+    grazing angle (the detector loses those stripes: 98.1 % of its scannable surface measured with
+    two poses); auto adds the pose that sees that part well (x135: 100.0 %). Mirror images tie
+    (y135 and y-135 show the same), so either of each pair."""
+    from turntable_scanner.core import procedural as PR
+    from turntable_scanner.core.presets import load_preset
+    from turntable_scanner.core.scannable import pose_coverage
+    plan = P.plan_poses(PR.relief_plaque(spacing=0.004), "auto", seed=0, coverage=pose_coverage(load_preset("default")))
+    assert len(plan) == 3 and plan[1].label in ("y-135", "y135") and plan[2].label in ("x135", "x-135")
