@@ -78,3 +78,37 @@ def test_an_output_with_more_pose_folders_than_planned_is_refused(tmp_path):
     P.check_pose_dirs(tmp_path, 3)
     with pytest.raises(InputError, match="scan_02"):
         P.check_pose_dirs(tmp_path, 2)
+
+
+def test_auto_skips_a_pose_whose_overlap_with_the_first_leaves_a_motion_free(tiny_preset):
+    """A 12 mm plaque upside down shares only its walls with the first pose: they leave the slide
+    along them free (share 0), so registration cannot fix it; auto, which picked it at pose seeds
+    3 and 5 (its gain ties with the 135-degree tilts), takes a tilt instead. A body of revolution's
+    turn about its axis, free in every overlap, is a symmetry and does not count."""
+    from turntable_scanner.core import procedural as PR
+    from turntable_scanner.core.scannable import outward, pose_coverage
+    cov = pose_coverage(tiny_preset)
+    for make, low, high in ((PR.relief_plaque, ("x180",), ("y-135", "y135")), (PR.vase_revolution, (), ("x180", "x90"))):
+        mesh = make(spacing=0.004)
+        pts, nrm = sample_faces_with_normals(mesh, 5000, 0)
+        nrm = outward(mesh) * nrm
+        first = cov(*P._placed(mesh, pts, nrm, P.placement(mesh.vertices, np.eye(3))))
+        whole = P.constraint(pts, nrm, np.ones(len(pts), bool))
+        share = {lab: P.overlap_share(P.constraint(pts, nrm, first & cov(*P._placed(
+            mesh, pts, nrm, P.placement(mesh.vertices, P.rotation_from_label(lab))))), whole) for lab in low + high}
+        assert all(share[lab] < P.AUTO_MIN_OVERLAP_SHARE for lab in low), share
+        assert all(share[lab] > 100 * P.AUTO_MIN_OVERLAP_SHARE for lab in high), share
+    plan = P.plan_poses(PR.relief_plaque(spacing=0.004), "auto", seed=3, coverage=cov)
+    assert plan[1].label == "y135"
+
+
+def test_auto_adds_a_pose_that_sees_well_what_was_seen_only_at_a_grazing_angle():
+    """The plaque turned y-135 makes all but 0.1 % of it scannable, but part of its bottom only at a
+    grazing angle (the detector loses those stripes: 98.1 % of its scannable surface measured with
+    two poses); auto adds the pose that sees that part well (x135: 100.0 %). Mirror images tie
+    (y135 and y-135 show the same), so either of each pair."""
+    from turntable_scanner.core import procedural as PR
+    from turntable_scanner.core.presets import load_preset
+    from turntable_scanner.core.scannable import pose_coverage
+    plan = P.plan_poses(PR.relief_plaque(spacing=0.004), "auto", seed=0, coverage=pose_coverage(load_preset("default")))
+    assert len(plan) == 3 and plan[1].label in ("y-135", "y135") and plan[2].label in ("x135", "x-135")
