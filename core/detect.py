@@ -15,6 +15,9 @@ Two detectors, chosen by name in a preset (`reconstruct.detector`):
   fraction of it are dropped: the visible part is the flank of a
   stripe cut near its centre (on that pose of the bird bath those points lie 0.2 % of L off at the
   median, up to 0.93 %; flagged runs that start higher are off by 0.03-0.08 % at the median).
+  Also cut: the two sides of a run split at a deep dip (DIP_FRACTION: two stripes side by side, an
+  edge's and the surface's behind it), a flank that stops one pixel short of another stripe, and a
+  stripe's last row where it ends inside the image (lit over part of its height).
 - `report2020`: the 2020 report exactly: 8-bit intensity max(R - 0.5 G - 0.5 B, 0), horizontal
   Gaussian window of length 5, the row's maximum if above the threshold (140) and a local maximum,
   at the pixel centre (no sub-pixel).
