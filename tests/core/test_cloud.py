@@ -77,6 +77,27 @@ def test_along_stripes_fills_sparse_stretches_only_and_not_across_depth_jumps():
     assert len(none) == 0  # samples one spacing apart need no filling
 
 
+def test_along_stripes_fills_a_grazing_stretch_between_adjacent_rows_whatever_its_length():
+    """Inside a vase's neck one image row spans many point spacings: consecutive rows' samples lie
+    farther apart than the distance that joins neighbouring frames' stripes (max_length), on one
+    surface (the segment in both ends' tangent planes). Those segments are filled; a jump in depth
+    between adjacent rows (the segment along the camera's ray, into both faces), a segment between
+    rows that are not adjacent (the stripe unseen between them) and every long segment without
+    rows are not."""
+    from turntable_scanner.core.cloud import along_stripes
+    up = [0.0, 0.0, 1.0]
+    # a stripe along y on the plane z = 0, its rows 2.0 apart (grazing), then a jump to z = 3
+    pts = np.array([[0, 0, 0], [0, 2.0, 0], [0, 4.0, 0], [0, 4.0, 3.0]], float)
+    normals = np.array([up, up, up, [0, -1.0, 0]])
+    rows = np.array([10, 11, 12, 13])
+    fill, _ = along_stripes(pts, np.zeros(4), spacing=0.5, max_length=1.0, normals=normals, rows=rows)
+    assert len(fill) == 6 and np.allclose(fill[:, 2], 0.0) and fill[:, 1].min() > 0 and fill[:, 1].max() < 4.0
+    gaps = np.array([10, 11, 14, 15])  # the stripe not seen in rows 12-13: 2.0 .. 4.0 is not filled
+    fill, _ = along_stripes(pts, np.zeros(4), spacing=0.5, max_length=1.0, normals=normals, rows=gaps)
+    assert len(fill) == 3 and fill[:, 1].max() < 2.0
+    assert len(along_stripes(pts, np.zeros(4), spacing=0.5, max_length=1.0, normals=normals)[0]) == 0
+
+
 def test_relative_density_filter_keeps_a_sparsely_sampled_stretch_and_drops_specks():
     from turntable_scanner.core.cloud import density_outliers, mean_spacing, stripe_neighbours
     pts, frames = _stripes(n_frames=60, along=0.1, gap=0.5, length=6.0, sparse_from=6.0, sparse_along=0.6)
