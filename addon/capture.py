@@ -505,7 +505,8 @@ def _raycast_scan(mesh, name, out_dir, preset, resume, progress_stream, reconstr
     chunk = chunk or {}
     timer = StageTimer()
     # the preset's ambient light (as Eevee's world colour); the renderer's own default otherwise
-    settings = RaycastSettings(ambient=float(preset["rig"].get("ambient", RaycastSettings.ambient)), face_colors=colors)
+    settings = RaycastSettings(ambient=float(preset["rig"].get("ambient", RaycastSettings.ambient)), face_colors=colors,
+                               supersample=int(preset["capture"].get("raycast_supersample", 1)))
     with timer.stage("render"):
         if str(poses).strip() == "1":
             check_pose_index(chunk.get("pose"), 1)

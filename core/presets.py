@@ -38,6 +38,9 @@ SCHEMA = {
         "speckle_grain_px": (float, 0.3, 20.0),  # speckle grain size (sigma), px
         "line_width_jitter_px": (float, 0.0, 20.0),  # extra sigma across the stripe, varying along it, px
         "effects_seed": (int, 0, 2 ** 31 - 1),
+        # the analytic renderer's rays per pixel along each axis, averaged as a camera pixel integrates
+        # light (1: one ray through the pixel centre; a stripe narrower than a pixel then aliases)
+        "raycast_supersample": (int, 1, 8),
         "texture": (str, ("none", "mesh", "checker")),  # the object's albedo: grey, the mesh file's own colours, a 3-D checker
         "texture_period_pct": (float, 0.5, 100.0),  # checker squares, % of the object's longest axis
         "texture_contrast": (float, 0.0, 1.0),  # checker: dark squares' albedo is (1 - this) of the light ones'

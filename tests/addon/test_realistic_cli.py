@@ -78,3 +78,28 @@ def test_realistic_frames_split_over_two_processes_are_the_bytes_of_one(tmp_path
               for d in ("one", "two")}
     assert len(frames["one"]) == 12 and all(n.endswith(".jpg") for n in frames["one"])
     assert frames["one"] == frames["two"]
+
+
+def test_the_analytic_renderer_integrates_over_each_pixel_when_the_preset_asks(tmp_path, capsys):
+    """`capture.raycast_supersample` N: each pixel the mean of N x N rays over its area, as a camera
+    pixel integrates light (recorded in scan.json); a stripe edge is then partly lit pixels, not the
+    one ray's all or nothing."""
+    from turntable_scanner.core.images import read_frame
+    from turntable_scanner.core.presets import load_preset
+    lit = {}
+    for ss in (1, 3):
+        preset = load_preset("default")
+        preset["capture"]["raycast_supersample"] = ss
+        path = tmp_path / f"ss{ss}.json"
+        path.write_text(json.dumps(preset))
+        out = tmp_path / f"s{ss}"
+        rc = cli.run(["scan", "suzanne", "--out", str(out), "--preset", str(path), "--frames", "4",
+                      "--resolution", "15", "--engine", "raycast", "--no-reconstruct"])
+        assert rc == cli.EXIT_OK, capsys.readouterr().err
+        data = json.loads((out / "scan_00" / "scan.json").read_text())
+        assert data["render"].get("supersample", 1) == ss
+        red = read_frame(out / "scan_00" / data["frames"][0]["file"])[..., 0]
+        lit[ss] = red
+    assert not np.array_equal(lit[1], lit[3])
+    # the same stripe, its light spread over the pixels it partly covers
+    assert abs(lit[3].sum() - lit[1].sum()) < 0.1 * lit[1].sum()
