@@ -197,12 +197,17 @@ def _grazing_run(points, normals, rows, j, d, row_step: int) -> np.ndarray:
     if not has.size:
         return out
     k = j[has]
-    u = (points[k] - points[has]) / d[has, None]
-    sin_turn = np.sin(np.radians(MAX_TURN_DEG))
     out[has] = ((np.abs(rows[k] - rows[has]) <= row_step)
-                & (np.abs(np.einsum("ij,ij->i", normals[has], u)) <= sin_turn)
-                & (np.abs(np.einsum("ij,ij->i", normals[k], u)) <= sin_turn))
+                & _in_tangent_planes(normals[has], normals[k], points[k] - points[has], d[has]))
     return out
+
+
+def _in_tangent_planes(na: np.ndarray, nb: np.ndarray, u: np.ndarray, length: np.ndarray) -> np.ndarray:
+    """Per segment u (of that length) between two points with normals na and nb: it lies within
+    MAX_TURN_DEG of both ends' tangent planes."""
+    sin_turn = np.sin(np.radians(MAX_TURN_DEG)) * length
+    return ((np.abs(np.einsum("ij,ij->i", na, u)) <= sin_turn)
+            & (np.abs(np.einsum("ij,ij->i", nb, u)) <= sin_turn))
 
 
 def _pieces(length: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray]:
@@ -270,9 +275,7 @@ def across_stripes(points: np.ndarray, groups: np.ndarray, normals: np.ndarray, 
     u = points[j] - points[i]
     d = np.linalg.norm(u, axis=1)
     na, nb = n[i], n[j]
-    sin_turn = np.sin(np.radians(MAX_TURN_DEG)) * d
-    ok = ((d > FILL_FROM * spacing) & (np.abs(np.einsum("ij,ij->i", na, u)) <= sin_turn)
-          & (np.abs(np.einsum("ij,ij->i", nb, u)) <= sin_turn)
+    ok = ((d > FILL_FROM * spacing) & _in_tangent_planes(na, nb, u, d)
           & (np.einsum("ij,ij->i", na, nb) >= np.cos(np.radians(2 * MAX_TURN_DEG))))
     i, j, u, d, na, nb = i[ok], j[ok], u[ok], d[ok], na[ok], nb[ok]
     if not len(i):
