@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -10,7 +12,7 @@ from .mesh_io import TriMesh
 MESHERS = ("poisson", "delaunay", "alpha", "ball_pivoting", "grid")
 
 
-def poisson(points, normals, depth: int = 9, trim: float = 1.5, spacing=None) -> TriMesh:
+def poisson(points, normals, depth: int = 9, trim: float = 1.5, spacing=None, pool=None) -> TriMesh:
     """Open3D screened Poisson on oriented normals, trimmed by distance from the measured points.
 
     Vertices farther than `trim` x the sampling distance from every measured point are removed
@@ -18,20 +20,128 @@ def poisson(points, normals, depth: int = 9, trim: float = 1.5, spacing=None) ->
     what was measured, unlike density-quantile trimming, which also eats measured thin areas).
     `spacing` is a number, or a function of vertex positions giving the local sampling distance
     (on a turntable the gap between stripes grows with the distance from the axis); it is also
-    given the index of each vertex's nearest measured point (`nearest=`).
+    given the index of each vertex's nearest measured point (`nearest=`). `pool` (core.workers):
+    where the two halves of a large cloud are solved (poisson_surface), while this process builds
+    the trim's k-d tree.
     """
-    import open3d as o3d
-    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
-    pc.normals = o3d.utility.Vector3dVector(normals)
-    # one thread: bit-reproducible output (threaded Poisson differs run to run), and no slower on 2 cores
-    m, _ = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(pc, depth=depth, linear_fit=False, n_threads=1)
-    mesh = TriMesh.from_open3d(m)
+    solve = poisson_surface(points, normals, depth, pool, wait=False)
+    tree = cKDTree(points)
     if spacing is None:
         from .cloud import mean_spacing
         spacing = mean_spacing(points)
-    dist, nearest = cKDTree(points).query(mesh.vertices, k=1, workers=-1)
+    mesh = solve()
+    dist, nearest = tree.query(mesh.vertices, k=1, workers=-1)
     local = spacing(mesh.vertices, nearest=nearest) if callable(spacing) else spacing
     return remove_vertices(mesh, dist > trim * np.maximum(local, 1e-12))
+
+
+# A cloud of at least this many points is solved in two halves (poisson_surface), each with a margin
+# of this many finest cells of the other half's points: the halves' surfaces agree at the cut to
+# within 0.002 cells at the median, 0.14 at most (Suzanne, 3 poses, depth 8, margin 16), and each
+# half costs 62 % of the whole (2.6 s against 4.2 s: `make bench`), so two processes halve the wait.
+SPLIT_MIN_POINTS = 100_000
+SPLIT_MARGIN_CELLS = 16
+_QUIET = threading.Lock()
+FULL_DEPTH = 5  # PoissonRecon's octree is complete to this depth: a cut on its cells' faces crosses no leaf
+
+
+def poisson_grid(points, depth: int) -> tuple[np.ndarray, float]:
+    """Open3D's Poisson octree for these points: the corner of its bounding cube (centred on the
+    points' bounding box, its side the box's largest side x 1.1) and the edge of its finest cell."""
+    cell = poisson_cell(points, depth)
+    return 0.5 * (points.min(axis=0) + points.max(axis=0)) - 0.5 * cell * 2 ** int(depth), cell
+
+
+def poisson_surface(points, normals, depth: int, pool=None, wait: bool = True):
+    """Open3D's screened Poisson surface of oriented points, untrimmed; one thread: bit-reproducible
+    output (threaded Poisson differs run to run).
+
+    A cloud of SPLIT_MIN_POINTS points or more is cut in two across its longest side, on a face of
+    the octree's cells, and each half (with SPLIT_MARGIN_CELLS cells of the other's points) solved
+    on the whole cloud's octree (its bounding box kept by two points without a normal, which
+    Poisson skips), in `pool` (two worker processes: Open3D's Poisson holds the GIL) or one after
+    the other; each half keeps the triangles of its side's cells, and the two are welded along the
+    cut (_weld). The split depends on the points only, so both ways give the same mesh. With
+    `wait` False, returns a function that waits for the mesh."""
+    points, normals = np.asarray(points, float), np.asarray(normals, float)
+    if len(points) < SPLIT_MIN_POINTS:
+        mesh = _solve(points, normals, depth)
+        return (lambda: mesh) if not wait else mesh
+    origin, cell = poisson_grid(points, depth)
+    ax = int(np.argmax(np.ptp(points, axis=0)))
+    block = 2 ** max(0, int(depth) - FULL_DEPTH)
+    k = int(round((np.median(points[:, ax]) - origin[ax]) / cell / block)) * block
+    cut = origin[ax] + k * cell
+    box = np.array([points.min(axis=0), points.max(axis=0)])
+    halves = [points[:, ax] < cut + SPLIT_MARGIN_CELLS * cell, points[:, ax] >= cut - SPLIT_MARGIN_CELLS * cell]
+    args = [(points[h], normals[h], depth, box) for h in halves]
+    if pool is not None:
+        jobs = [pool.submit(_solve, *a) for a in args]
+        parts = lambda: [j.result() for j in jobs]  # noqa: E731
+    else:
+        done = [_solve(*a) for a in args]
+        parts = lambda: done  # noqa: E731
+
+    def joined():
+        kept = []
+        for side, m in enumerate(parts()):
+            c = np.floor((m.vertices[m.faces].mean(axis=1)[:, ax] - origin[ax]) / cell)
+            kept.append(TriMesh(m.vertices, m.faces[(c < k) if side == 0 else (c >= k)]))
+        return _weld(kept[0], kept[1], ax, cut, cell)
+    return joined if not wait else joined()
+
+
+def _solve(points, normals, depth: int, box=None) -> TriMesh:
+    """One Open3D screened Poisson solve, one thread. `box`: two corners of the bounding box to
+    solve in, added as points without a normal (Poisson skips them as samples; its warning about
+    them is kept off stderr)."""
+    import os
+    import open3d as o3d
+    if box is not None:
+        points, normals = np.concatenate([points, box]), np.concatenate([normals, np.zeros((len(box), 3))])
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    pc.normals = o3d.utility.Vector3dVector(normals)
+    with _QUIET:  # one solve at a time in a process (Open3D's holds the GIL anyway): one stderr to restore
+        saved = None
+        if box is not None:
+            import sys
+            sys.stderr.flush()
+            saved, null = os.dup(2), os.open(os.devnull, os.O_WRONLY)
+            os.dup2(null, 2)
+            os.close(null)
+        try:
+            m, _ = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(pc, depth=depth, linear_fit=False,
+                                                                             n_threads=1)
+        finally:
+            if saved is not None:
+                os.dup2(saved, 2)
+                os.close(saved)
+    return TriMesh.from_open3d(m)
+
+
+def _weld(a: TriMesh, b: TriMesh, ax: int, cut: float, cell: float) -> TriMesh:
+    """Two halves of a surface cut on the plane x[ax] = cut (poisson_surface) as one mesh: each
+    vertex of b's on the plane is replaced by a's vertex on the same edge of the octree's cells
+    (the nearest of a's vertices on the plane, where it is b's nearest too, within half a cell),
+    placed midway between the two; unused vertices are dropped."""
+    from scipy.spatial import cKDTree
+
+    def on_cut(m):
+        used = np.unique(m.faces.ravel())
+        return used[np.abs(m.vertices[used, ax] - cut) < 1e-3 * cell]
+    sa, sb = on_cut(a), on_cut(b)
+    va, vb = a.vertices.copy(), b.vertices
+    remap = np.arange(len(vb)) + len(va)
+    if len(sa) and len(sb):
+        d, j = cKDTree(va[sa]).query(vb[sb], distance_upper_bound=0.5 * cell)
+        back = cKDTree(vb[sb]).query(va[sa])[1]
+        ok = np.isfinite(d)
+        ok[ok] &= back[j[ok]] == np.flatnonzero(ok)
+        ia, ib = sa[j[ok]], sb[ok]
+        va[ia] = 0.5 * (va[ia] + vb[ib])
+        remap[ib] = ia
+    mesh = TriMesh(np.concatenate([va, vb]), np.concatenate([a.faces, remap[b.faces]]))
+    return remove_vertices(mesh, np.zeros(len(mesh.vertices), bool))
 
 
 def poisson_cell(points, depth: int) -> float:
@@ -105,18 +215,18 @@ def remove_vertices(mesh: TriMesh, drop: np.ndarray) -> TriMesh:
     return TriMesh(mesh.vertices[used], remap[faces])
 
 
-def build_mesh(points, normals, settings: dict, spacing=None, grid=None, support=None) -> TriMesh:
+def build_mesh(points, normals, settings: dict, spacing=None, grid=None, support=None, pool=None) -> TriMesh:
     """The mesher a preset names. `spacing` is the cloud's sampling distance (a number or a
     function of position); `grid` is (frame, row, frame_order, row_step, wrap) for the grid mesher;
     `support` (points, normals) along the stripes between sparse samples (cloud.along_stripes) joins
     Poisson's input (after `points`: the `nearest=` indices a callable spacing gets count them so),
-    so its trim counts them as measured too."""
+    so its trim counts them as measured too. `pool`: where Poisson may solve (poisson_surface)."""
     name = settings.get("mesher", "poisson")
     if name == "poisson" and support is not None and len(support[0]):
         points, normals = np.concatenate([points, support[0]]), np.concatenate([normals, support[1]])
     if name == "poisson":
         return poisson(points, normals, depth=int(settings.get("poisson_depth", 9)),
-                       trim=float(settings.get("poisson_trim", 1.5)), spacing=spacing)
+                       trim=float(settings.get("poisson_trim", 1.5)), spacing=spacing, pool=pool)
     scale = float(np.median(spacing(points))) if callable(spacing) else float(spacing or 0.0)
     if name == "alpha":
         return alpha_shape(points, float(settings.get("alpha", 4.0)) * scale)

@@ -23,6 +23,7 @@ import numpy as np
 
 from . import cloud as cloudmod
 from . import registration as reg
+from . import workers
 from .cleanup import (LocalGap, clean_cloud, cloud_normals, fill_spacing, frame_step_rad, sampling_distances,
                       self_calibrate, stripe_support)
 from .cloud_builder import Cloud, CloudBuilder, floor_margin
@@ -210,7 +211,15 @@ def reconstruct_poses(scan_dirs, preset: dict, out_dir, truth_path=None, progres
     """Register, merge, mesh and report the poses in scan_dirs. Each pose's cleaned cloud comes from
     its scan_NN/pose_cloud.npz when that was made from these inputs, else from `builders[k]` (the
     capture side's CloudBuilder of that pose, fed every frame while rendering: CloudBuilder
-    `merge`), else from its frames on disk."""
+    `merge`), else from its frames on disk. Worker processes (core.workers) are forked first,
+    before any thread of this reconstruction starts."""
+    with workers.pool() as pool:
+        return _reconstruct_poses(scan_dirs, preset, out_dir, truth_path, progress_stream, timer, until, extra,
+                                  registration, builders, pool)
+
+
+def _reconstruct_poses(scan_dirs, preset, out_dir, truth_path, progress_stream, timer, until, extra, registration,
+                       builders, pool) -> dict:
     opts = {"mode": preset["reconstruct"].get("registration", "nominal"), "strict": False, "seed": 0,
             **(registration or {})}
     if opts["mode"] not in MODES:
@@ -312,12 +321,12 @@ def reconstruct_poses(scan_dirs, preset: dict, out_dir, truth_path=None, progres
     with OutputSet(out_dir) as staged:  # all result files move in together, or none
         return _mesh_and_report(staged.dir, out_dir, pts, nrm, attrs, pose_id, keep, aligns, gaps, scans, scan_dirs,
                                 results, counts, preset, settings, timer, t_start, until, truth_path,
-                                registration_report, extra, support)
+                                registration_report, extra, support, pool)
 
 
 def _mesh_and_report(stage_dir, out_dir, pts, nrm, attrs, pose_id, keep, aligns, gaps, scans, scan_dirs, poses,
                      counts, preset, settings, timer, t_start, until, truth_path, registration_report, extra,
-                     support=None):
+                     support=None, pool=None):
     with timer.stage("write"):
         outputs = {"cloud": write_cloud(pts, stage_dir / "cloud.ply", nrm, **attrs).name,
                    "cloud_pcd": write_cloud(pts, stage_dir / "cloud.pcd", nrm, **attrs).name}
@@ -333,7 +342,7 @@ def _mesh_and_report(stage_dir, out_dir, pts, nrm, attrs, pose_id, keep, aligns,
                                                                        np.concatenate([pose_id, support[2]]))
             slot = np.searchsorted(keep, owner)  # position of each point's pose in `keep`
             gap = MergedGap(measured, slot, [gaps[k] for k in keep], [aligns[k].transform for k in keep])
-            mesh = build_mesh(pts, nrm, settings, gap, support=None if support is None else support[:2])
+            mesh = build_mesh(pts, nrm, settings, gap, support=None if support is None else support[:2], pool=pool)
             mesh = rest_on_plate(mesh, scans[0].turntable, floor_margin(scans[0], settings))
         if len(mesh.faces) == 0:
             raise InputError(f"the mesher '{settings.get('mesher')}' produced no triangles from {len(pts)} points", out_dir)
