@@ -112,10 +112,26 @@ def _read_pose(scan_dir, scan, settings: dict, layouts: dict, progress_stream=No
     return b, raw
 
 
-def _cleaned(builder, scan, raw, settings: dict, skip: int) -> CleanedPose:
+@dataclass
+class FramesRead:
+    """What reading a pose's frames left besides its raw cloud (from its CloudBuilder): the stripe
+    points detected, the frames read, the frame checks (FrameChecks.summary) and the stage times."""
+    detected: int
+    frames_done: int
+    checks: dict
+    seconds: dict
+
+    @staticmethod
+    def of(builder, scan) -> "FramesRead":
+        return FramesRead(builder.points_detected, builder.frames_done, builder.checks.summary(scan),
+                          dict(builder.timer.seconds))
+
+
+def _cleaned(scan, raw, settings: dict, skip: int, read: FramesRead) -> CleanedPose:
     """Filter, normals and two-laser self-calibration of one pose's raw cloud, its local sampling gap
-    and its stripe support points (the single-pose steps of core.pipeline)."""
-    part = builder.timer
+    and its stripe support points (the single-pose steps of core.pipeline). A pure function of its
+    arguments: it runs in a worker process (core.workers)."""
+    part = StageTimer()
     with part.stage("filter"):
         scale, link = sampling_distances(raw, scan, skip)
         c, n_counts = clean_cloud(raw, settings, scale, link)
@@ -128,8 +144,11 @@ def _cleaned(builder, scan, raw, settings: dict, skip: int) -> CleanedPose:
     gap = LocalGap(scan, along, frame_step_rad(scan, skip), fill_spacing(c.points, along, settings))
     with part.stage("filter"):
         support = stripe_support(c.points, c.frame, c.cut, nrm, gap.along, link, settings, c.row)
-    return CleanedPose(c, nrm, gap, support, {"detected": builder.points_detected, **n_counts}, selfcal or None,
-                       builder.frames_done, builder.checks.summary(scan), dict(part.seconds))
+    seconds = dict(read.seconds)
+    for name, t in part.seconds.items():
+        seconds[name] = seconds.get(name, 0.0) + t
+    return CleanedPose(c, nrm, gap, support, {"detected": read.detected, **n_counts}, selfcal or None,
+                       read.frames_done, read.checks, seconds)
 
 
 def pose_key(scan_dir, scan, settings: dict) -> str:
@@ -201,7 +220,8 @@ def reconstruct_pose(source, pose: int, preset: dict, progress_stream=None) -> P
     check_truth_fits(scan)
     if load_pose_cloud(d, scan, settings) is None:
         builder, raw = _read_pose(d, scan, settings, layouts, progress_stream)
-        save_pose_cloud(d, scan, settings, _cleaned(builder, scan, raw, settings, int(settings.get("image_skip", 1))))
+        save_pose_cloud(d, scan, settings, _cleaned(scan, raw, settings, int(settings.get("image_skip", 1)),
+                                                   FramesRead.of(builder, scan)))
     return d / POSE_CLOUD
 
 
@@ -240,21 +260,9 @@ def _reconstruct_poses(scan_dirs, preset, out_dir, truth_path, progress_stream, 
     out_dir.mkdir(parents=True, exist_ok=True)
     skip = int(settings.get("image_skip", 1))
 
-    from concurrent.futures import Future, ThreadPoolExecutor
-    with ThreadPoolExecutor(max_workers=1) as post:
-        pending = []
-        for d, scan in zip(scan_dirs, scans):
-            done = load_pose_cloud(d, scan, settings)  # a per-pose task's (core.distribute), when its inputs are these
-            if done is not None:
-                print(f"{d.name}: cleaned cloud reused from {d.name}/{POSE_CLOUD} (made from these frames and settings)",
-                      file=progress_stream or sys.stderr)
-                pending.append(Future())
-                pending[-1].set_result(done)
-                continue
-            builder, raw = _read_pose(d, scan, settings, layouts, progress_stream, builders[len(pending)] if builders else None)
-            pending.append(post.submit(_cleaned, builder, scan, raw, settings, skip))  # while the next pose's frames are read
-        with timer.stage("wait"):
-            results = [f.result() for f in pending]
+    prior = nominal_prior(scans) if opts["mode"] == "nominal" else None
+    results, pairs = _clean_and_pair(pool, scan_dirs, scans, settings, layouts, skip, prior, opts, timer,
+                                     progress_stream, builders)
     selfcal = [{"scan": d.name, **r.selfcal} for d, r in zip(scan_dirs, results) if r.selfcal]
     extra = {**({"self_calibration": selfcal} if selfcal else {}), **(extra or {})}
     for r in results:  # stage times summed over the poses
@@ -264,7 +272,6 @@ def _reconstruct_poses(scan_dirs, preset, out_dir, truth_path, progress_stream, 
     counts, supports = [r.counts for r in results], [r.support for r in results]
 
     with timer.stage("register"):
-        prior = nominal_prior(scans) if opts["mode"] == "nominal" else None
         method_note = None
         if opts["mode"] == "nominal" and prior is None:
             method_note = "scan.json has no source.pose.nominal_rotation: global registration"
@@ -272,7 +279,12 @@ def _reconstruct_poses(scan_dirs, preset, out_dir, truth_path, progress_stream, 
         if opts["mode"] == "report2020":
             aligns, graph = reg.register_poses_report2020(pcs, int(opts["seed"]))
         else:
-            aligns, graph = reg.register_poses(pcs, prior, int(opts["seed"]))
+            done = {k: f.result() for k, f in pairs.items()}
+            for k, (_, seconds, src_levels, ref_levels) in done.items():  # made in the worker processes
+                timer.add("register_pairs", seconds)
+                pcs[k].reuse(src_levels)
+                pcs[0].reuse(ref_levels)
+            aligns, graph = reg.register_poses(pcs, prior, int(opts["seed"]), pairs={k: d[0] for k, d in done.items()})
     L = reg.longest_axis(clouds[0].points)
     poses = []
     for d, scan, c, a in zip(scan_dirs, scans, clouds, aligns):
@@ -322,6 +334,41 @@ def _reconstruct_poses(scan_dirs, preset, out_dir, truth_path, progress_stream, 
         return _mesh_and_report(staged.dir, out_dir, pts, nrm, attrs, pose_id, keep, aligns, gaps, scans, scan_dirs,
                                 results, counts, preset, settings, timer, t_start, until, truth_path,
                                 registration_report, extra, support, pool)
+
+
+def _clean_and_pair(pool, scan_dirs, scans, settings, layouts, skip, prior, opts, timer, progress_stream, builders):
+    """Every pose's cleaned cloud (CleanedPose), and the futures of the pairwise registrations
+    {k: Alignment of pose k to pose 0} (none for report2020). Each pose's frames are read here, its
+    clean-up runs in `pool` while the next pose's frames are read, and pose k's registration to
+    pose 0 starts in `pool` as soon as both are cleaned (the last pose's once the frames are all
+    read): what is left after the frames is the last pose's clean-up and registration."""
+    from concurrent.futures import FIRST_COMPLETED, Future, wait
+    pending, pairs = [], {}
+
+    def start_pairs():
+        if opts["mode"] == "report2020" or not pending:
+            return
+        for k in range(1, len(pending)):
+            if k not in pairs and pending[0].done() and pending[k].done():
+                pairs[k] = pool.submit(reg.register_pair_job, pending[k].result(), pending[0].result(),
+                                       None if prior is None else prior[k], int(opts["seed"]) + k)
+
+    for d, scan in zip(scan_dirs, scans):
+        done = load_pose_cloud(d, scan, settings)  # a per-pose task's (core.distribute), when its inputs are these
+        if done is not None:
+            print(f"{d.name}: cleaned cloud reused from {d.name}/{POSE_CLOUD} (made from these frames and settings)",
+                  file=progress_stream or sys.stderr)
+            pending.append(Future())
+            pending[-1].set_result(done)
+        else:
+            builder, raw = _read_pose(d, scan, settings, layouts, progress_stream, builders[len(pending)] if builders else None)
+            pending.append(pool.submit(_cleaned, scan, raw, settings, skip, FramesRead.of(builder, scan)))
+        start_pairs()
+    with timer.stage("wait"):
+        while not all(f.done() for f in pending):
+            wait([f for f in pending if not f.done()], return_when=FIRST_COMPLETED)
+            start_pairs()
+    return [f.result() for f in pending], pairs
 
 
 def _mesh_and_report(stage_dir, out_dir, pts, nrm, attrs, pose_id, keep, aligns, gaps, scans, scan_dirs, poses,

@@ -100,6 +100,11 @@ class PoseCloud:
             self._down[key] = (float(np.sqrt(np.mean(r * r))), float(np.median(r))) if len(r) else (0.0, 0.0)
         return self._down[key]
 
+    def reuse(self, levels: dict) -> None:
+        """Take the levels (down, noise) another process computed for this same cloud."""
+        for key, value in levels.items():
+            self._down.setdefault(key, value)
+
     def down(self, voxel: float) -> tuple[np.ndarray, np.ndarray]:
         """voxel_down of this cloud, computed once per voxel size (every pair and the pose graph
         use the same levels of the reference cloud)."""
@@ -401,6 +406,19 @@ def refine_hypotheses(refiner: "Refiner", inits: list) -> list:
     return distinct
 
 
+def register_pair_job(src, tgt, nominal: np.ndarray | None, seed: int) -> tuple[Alignment, float, dict, dict]:
+    """register_pair of two cleaned poses (core.multipose CleanedPose: cloud, normals) as
+    register_poses makes it, for a worker process (core.workers) to run as soon as both poses are
+    cleaned; with the seconds it took and the two clouds' downsampled levels (PoseCloud.down,
+    .noise), which the pose graph uses again (PoseCloud.reuse)."""
+    import time
+    t0 = time.perf_counter()
+    ref = PoseCloud(tgt.cloud.points, tgt.normals, tgt.cloud.frame)
+    moving = PoseCloud(src.cloud.points, src.normals, src.cloud.frame)
+    a = register_pair(moving, ref, nominal, seed, longest_axis(ref.points))
+    return a, time.perf_counter() - t0, moving._down, ref._down
+
+
 def surface_difference(points: np.ndarray, normals: np.ndarray, m_a: np.ndarray, m_b: np.ndarray,
                        overlap: float) -> np.ndarray:
     """Per point of the cloud placed by m_b: the median over its SAME_K neighbours of the distance
@@ -624,19 +642,25 @@ def information_matrix(src: np.ndarray, tgt: np.ndarray, m: np.ndarray, max_dist
     return np.einsum("nki,nkj->ij", g, g)
 
 
-def register_poses(clouds: list[PoseCloud], nominals: list | None = None, seed: int = 0) -> tuple[list, dict | None]:
+def register_poses(clouds: list[PoseCloud], nominals: list | None = None, seed: int = 0,
+                   pairs: dict | None = None) -> tuple[list, dict | None]:
     """Every pose into pose 0's frame: [Alignment per pose] (pose 0 'reference') and the pose-graph
     summary (None for fewer than three usable poses). nominals[k]: 3x3 from pose k's frame to pose
-    0's (None or a None entry: no prior, global registration)."""
+    0's (None or a None entry: no prior, global registration). `pairs`: {k: Alignment} of pose k to
+    pose 0 already made by register_pair_job (with these clouds, nominals[k] and seed + k), used
+    as they are."""
     from concurrent.futures import ThreadPoolExecutor
+    pairs = dict(pairs or {})
     L = longest_axis(clouds[0].points)
-    out = [Alignment(np.eye(4), 1.0, 0.0, "reference", "reference")]
-    for voxel, *_ in ICP_LEVELS:  # the reference's levels once, before the pairs share them
-        clouds[0].down(voxel * L)
-    with ThreadPoolExecutor(max_workers=PAIR_THREADS) as pool:  # the pairs are independent: two at a time
-        pairs = [pool.submit(register_pair, clouds[k], clouds[0], None if nominals is None else nominals[k], seed + k, L)
-                 for k in range(1, len(clouds))]
-        out += [f.result() for f in pairs]
+    todo = [k for k in range(1, len(clouds)) if k not in pairs]
+    if todo:
+        for voxel, *_ in ICP_LEVELS:  # the reference's levels once, before the pairs share them
+            clouds[0].down(voxel * L)
+        with ThreadPoolExecutor(max_workers=PAIR_THREADS) as pool:  # the pairs are independent: two at a time
+            futures = {k: pool.submit(register_pair, clouds[k], clouds[0], None if nominals is None else nominals[k],
+                                      seed + k, L) for k in todo}
+            pairs.update({k: f.result() for k, f in futures.items()})
+    out = [Alignment(np.eye(4), 1.0, 0.0, "reference", "reference")] + [pairs[k] for k in range(1, len(clouds))]
     ok = [k for k, a in enumerate(out) if a.status in ("ok", "reference")]
     if len(ok) < 3:
         return out, None

@@ -12,7 +12,7 @@ import numpy as np
 
 from .cloud_builder import Cloud
 from .evaluate import distances, evaluate
-from .mesh_io import TriMesh, read_mesh, write_cloud, write_mesh
+from .mesh_io import TriMesh, obj_lines, read_mesh, write_cloud, write_mesh, write_obj
 from .scan_format import Scan, write_json_atomic
 from .timing import StageTimer
 
@@ -33,8 +33,16 @@ def write_clouds(cloud: Cloud, normals, out_dir: Path) -> dict:
     return out
 
 
-def write_meshes(mesh: TriMesh, out_dir: Path) -> dict:
-    return {f"mesh_{suffix}": write_mesh(mesh, out_dir / f"mesh.{suffix}").name for suffix in ("ply", "obj", "stl")}
+def write_meshes(mesh: TriMesh, out_dir: Path, pool=None) -> dict:
+    """mesh.ply, mesh.obj and mesh.stl; with `pool` (core.workers), the OBJ's vertex and face lines
+    are made there, one half a worker, while this process writes the PLY and the STL."""
+    suffixes = ("ply", "obj", "stl")
+    if pool is None:
+        return {f"mesh_{suffix}": write_mesh(mesh, out_dir / f"mesh.{suffix}").name for suffix in suffixes}
+    lines = [pool.submit(obj_lines, "v", mesh.vertices), pool.submit(obj_lines, "f", mesh.faces)]
+    written = {suffix: write_mesh(mesh, out_dir / f"mesh.{suffix}") for suffix in ("ply", "stl")}
+    written["obj"] = write_obj(mesh, out_dir / "mesh.obj", tuple(f.result() for f in lines))
+    return {f"mesh_{suffix}": written[suffix].name for suffix in suffixes}
 
 
 def finish(mesh: TriMesh, truth_path, report: dict, out_dir: Path, timer: StageTimer, scans=None) -> dict:

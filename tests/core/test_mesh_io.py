@@ -44,3 +44,22 @@ def test_up_axis_turns_that_axis_to_z(up):
     assert np.isclose(np.linalg.det(UP_AXES[up]), 1.0)
     with pytest.raises(InputError, match="up axis"):
         set_up_axis(m, "up")
+
+
+def test_obj_is_written_byte_for_byte_as_open3d_writes_it(tmp_path, icosphere):
+    import open3d as o3d
+    from turntable_scanner.core.mesh_io import obj_lines, write_obj
+    rng = np.random.default_rng(0)
+    v = rng.normal(size=(500, 3)) * np.array([1e-7, 1.0, 3e5])  # tiny, ordinary and large coordinates
+    v[:5] = [[0.0, -0.0, 1.0], [0.5, -0.25, 1e-5], [123456.5, 1234567.0, -1e-12], [1.0 / 3, 2.0 / 3, 1e16], [-7, 8, 9]]
+    odd = TriMesh(v, rng.integers(0, len(v), size=(900, 3)))
+    for name, m in (("sphere", icosphere), ("odd", odd)):
+        ref = tmp_path / "ref" / f"{name}.obj"
+        ref.parent.mkdir(exist_ok=True)
+        o3d.io.write_triangle_mesh(str(ref), m.to_open3d(), write_ascii=False, write_vertex_normals=False,
+                                   write_vertex_colors=False, write_triangle_uvs=False)
+        ours = write_obj(m, tmp_path / f"{name}.obj")
+        assert ours.read_bytes() == ref.read_bytes(), name
+        (tmp_path / "parts").mkdir(exist_ok=True)  # the lines made elsewhere (by worker processes)
+        made = write_obj(m, tmp_path / "parts" / f"{name}.obj", (obj_lines("v", m.vertices), obj_lines("f", m.faces)))
+        assert made.read_bytes() == ref.read_bytes()
