@@ -294,14 +294,16 @@ def _reconstruct_poses(scan_dirs, preset, out_dir, truth_path, progress_stream, 
             entry.update(reg.pose_errors(a.transform, np.asarray(t_src, float), np.asarray(t_ref, float),
                                          c.points.mean(0), L, a.symmetry))
         poses.append(entry)
-    mm = MM_PER_UNIT.get(scans[0].units)
-    ref_pts = reg.apply(aligns[0].transform, clouds[0].points)
-    ref_nrm = normals[0] @ aligns[0].transform[:3, :3].T
-    for k, entry in enumerate(poses[1:], 1):  # how well each pose's cloud lies on the first pose's, where they overlap
-        g = cloudmod.surface_gap(reg.apply(aligns[k].transform, clouds[k].points), ref_pts, ref_nrm,
-                                 2.0 * gaps[0].along + 2.0 * float(np.median(gaps[0](ref_pts[::max(1, len(ref_pts) // 2000)]))))
-        entry["gap_to_first"] = {**g, **{f"{n}_mm": (g[n] * mm if mm and g[n] is not None else None)
-                                         for n in ("gap_median", "gap_p95")}}
+
+    def gaps_to_first():  # for the report only: computed while the mesher works (_mesh_and_report)
+        mm = MM_PER_UNIT.get(scans[0].units)
+        ref_pts = reg.apply(aligns[0].transform, clouds[0].points)
+        ref_nrm = normals[0] @ aligns[0].transform[:3, :3].T
+        for k, entry in enumerate(poses[1:], 1):  # how well each pose's cloud lies on the first pose's, where they overlap
+            g = cloudmod.surface_gap(reg.apply(aligns[k].transform, clouds[k].points), ref_pts, ref_nrm,
+                                     2.0 * gaps[0].along + 2.0 * float(np.median(gaps[0](ref_pts[::max(1, len(ref_pts) // 2000)]))))
+            entry["gap_to_first"] = {**g, **{f"{n}_mm": (g[n] * mm if mm and g[n] is not None else None)
+                                             for n in ("gap_median", "gap_p95")}}
     excluded = [p["scan"] for p in poses if p["status"] in ("ambiguous", "failed")]
     registration_report = {"mode": opts["mode"], "seed": int(opts["seed"]), "strict": bool(opts["strict"]),
                            "poses": poses, "pose_graph": graph, "merged": [p["scan"] for p in poses if p["scan"] not in excluded],
@@ -333,7 +335,7 @@ def _reconstruct_poses(scan_dirs, preset, out_dir, truth_path, progress_stream, 
     with OutputSet(out_dir) as staged:  # all result files move in together, or none
         return _mesh_and_report(staged.dir, out_dir, pts, nrm, attrs, pose_id, keep, aligns, gaps, scans, scan_dirs,
                                 results, counts, preset, settings, timer, t_start, until, truth_path,
-                                registration_report, extra, support, pool)
+                                registration_report, extra, support, pool, gaps_to_first)
 
 
 def _clean_and_pair(pool, scan_dirs, scans, settings, layouts, skip, prior, opts, timer, progress_stream, builders):
@@ -373,28 +375,41 @@ def _clean_and_pair(pool, scan_dirs, scans, settings, layouts, skip, prior, opts
 
 def _mesh_and_report(stage_dir, out_dir, pts, nrm, attrs, pose_id, keep, aligns, gaps, scans, scan_dirs, poses,
                      counts, preset, settings, timer, t_start, until, truth_path, registration_report, extra,
-                     support=None, pool=None):
-    with timer.stage("write"):
-        outputs = {"cloud": write_cloud(pts, stage_dir / "cloud.ply", nrm, **attrs).name,
-                   "cloud_pcd": write_cloud(pts, stage_dir / "cloud.pcd", nrm, **attrs).name}
-        for k in keep:  # each merged pose's cloud in the first pose's frame, as the per-laser clouds are written
-            sel = pose_id == k
-            outputs[f"cloud_pose_{k:02d}"] = write_cloud(pts[sel], stage_dir / f"cloud_pose_{k:02d}.ply", nrm[sel],
-                                                         **{n: v[sel] for n, v in attrs.items()}).name
+                     support=None, pool=None, beside_mesh=None):
+    """`beside_mesh`: what the report needs that the mesh does not (a function, run while the
+    mesher works, after the clouds are written)."""
+    def write_merged_clouds():
+        with timer.stage("write"):
+            written = {"cloud": write_cloud(pts, stage_dir / "cloud.ply", nrm, **attrs).name,
+                       "cloud_pcd": write_cloud(pts, stage_dir / "cloud.pcd", nrm, **attrs).name}
+            for k in keep:  # each merged pose's cloud in the first pose's frame, as the per-laser clouds are written
+                sel = pose_id == k
+                written[f"cloud_pose_{k:02d}"] = write_cloud(pts[sel], stage_dir / f"cloud_pose_{k:02d}.ply", nrm[sel],
+                                                             **{n: v[sel] for n, v in attrs.items()}).name
+        return written
+
+    from concurrent.futures import ThreadPoolExecutor
     mesh = None
-    if until != "cloud":
-        with timer.stage("mesh"):
-            # Poisson's input: the merged points, then the support points along sparse stripes
-            measured, owner = (pts, pose_id) if support is None else (np.concatenate([pts, support[0]]),
-                                                                       np.concatenate([pose_id, support[2]]))
-            slot = np.searchsorted(keep, owner)  # position of each point's pose in `keep`
-            gap = MergedGap(measured, slot, [gaps[k] for k in keep], [aligns[k].transform for k in keep])
-            mesh = build_mesh(pts, nrm, settings, gap, support=None if support is None else support[:2], pool=pool)
-            mesh = rest_on_plate(mesh, scans[0].turntable, floor_margin(scans[0], settings))
+    with ThreadPoolExecutor(max_workers=1) as writer:  # the clouds are written while the mesher works
+        clouds_written = writer.submit(write_merged_clouds)
+        beside = writer.submit(beside_mesh) if beside_mesh is not None else None
+        if until != "cloud":
+            with timer.stage("mesh"):
+                # Poisson's input: the merged points, then the support points along sparse stripes
+                measured, owner = (pts, pose_id) if support is None else (np.concatenate([pts, support[0]]),
+                                                                           np.concatenate([pose_id, support[2]]))
+                slot = np.searchsorted(keep, owner)  # position of each point's pose in `keep`
+                gap = MergedGap(measured, slot, [gaps[k] for k in keep], [aligns[k].transform for k in keep])
+                mesh = build_mesh(pts, nrm, settings, gap, support=None if support is None else support[:2], pool=pool)
+                mesh = rest_on_plate(mesh, scans[0].turntable, floor_margin(scans[0], settings))
+        outputs = clouds_written.result()
+        if beside is not None:
+            beside.result()
+    if mesh is not None:
         if len(mesh.faces) == 0:
             raise InputError(f"the mesher '{settings.get('mesher')}' produced no triangles from {len(pts)} points", out_dir)
         with timer.stage("write"):
-            outputs.update(write_meshes(mesh, stage_dir))
+            outputs.update(write_meshes(mesh, stage_dir, pool))
     report = base_report(scans[0], scan_dirs[0], out_dir, preset, poses[0], counts[0], None, mesh, timer,
                         time.perf_counter() - t_start, outputs)
     report["scans"] = [{**scan_entry(d, s, p, out_dir), "pose": (s.source or {}).get("pose")}
