@@ -56,15 +56,16 @@ def poisson_surface(points, normals, depth: int, pool=None, wait: bool = True):
     """Open3D's screened Poisson surface of oriented points, untrimmed; one thread: bit-reproducible
     output (threaded Poisson differs run to run).
 
-    A cloud of SPLIT_MIN_POINTS points or more is cut in two across its longest side, on a face of
-    the octree's cells, and each half (with SPLIT_MARGIN_CELLS cells of the other's points) solved
-    on the whole cloud's octree (its bounding box kept by two points without a normal, which
-    Poisson skips), in `pool` (two worker processes: Open3D's Poisson holds the GIL) or one after
-    the other; each half keeps the triangles of its side's cells, and the two are welded along the
-    cut (_weld). The split depends on the points only, so both ways give the same mesh. With
-    `wait` False, returns a function that waits for the mesh."""
+    With a `pool` (core.workers: two worker processes, or threads where processes cannot be
+    forked), a cloud of SPLIT_MIN_POINTS points or more is cut in two across its longest side, on a
+    face of the octree's cells, and each half (with SPLIT_MARGIN_CELLS cells of the other's points)
+    solved there on the whole cloud's octree (its bounding box kept by two points without a normal,
+    which Poisson skips); each half keeps the triangles of its side's cells, and the two are welded
+    along the cut (_weld). Processes and threads give the same mesh (in threads the halves take
+    turns: Open3D's Poisson holds the GIL); without a pool, one solve of the whole. With `wait`
+    False, returns a function that waits for the mesh."""
     points, normals = np.asarray(points, float), np.asarray(normals, float)
-    if len(points) < SPLIT_MIN_POINTS:
+    if pool is None or len(points) < SPLIT_MIN_POINTS:
         mesh = _solve(points, normals, depth)
         return (lambda: mesh) if not wait else mesh
     origin, cell = poisson_grid(points, depth)
@@ -74,20 +75,17 @@ def poisson_surface(points, normals, depth: int, pool=None, wait: bool = True):
     cut = origin[ax] + k * cell
     box = np.array([points.min(axis=0), points.max(axis=0)])
     halves = [points[:, ax] < cut + SPLIT_MARGIN_CELLS * cell, points[:, ax] >= cut - SPLIT_MARGIN_CELLS * cell]
-    args = [(points[h], normals[h], depth, box) for h in halves]
-    if pool is not None:
-        jobs = [pool.submit(_solve, *a) for a in args]
-        parts = lambda: [j.result() for j in jobs]  # noqa: E731
-    else:
-        done = [_solve(*a) for a in args]
-        parts = lambda: done  # noqa: E731
+    if min(int(h.sum()) for h in halves) < SPLIT_MIN_POINTS // 4:  # a lopsided cloud: one solve
+        mesh = _solve(points, normals, depth)
+        return (lambda: mesh) if not wait else mesh
+    jobs = [pool.submit(_solve, points[h], normals[h], depth, box) for h in halves]
 
     def joined():
         kept = []
-        for side, m in enumerate(parts()):
+        for side, m in enumerate(j.result() for j in jobs):
             c = np.floor((m.vertices[m.faces].mean(axis=1)[:, ax] - origin[ax]) / cell)
             kept.append(TriMesh(m.vertices, m.faces[(c < k) if side == 0 else (c >= k)]))
-        return _weld(kept[0], kept[1], ax, cut, cell)
+        return _weld(kept[0], kept[1], ax, cut, cell, origin)
     return joined if not wait else joined()
 
 
@@ -119,13 +117,13 @@ def _solve(points, normals, depth: int, box=None) -> TriMesh:
     return TriMesh.from_open3d(m)
 
 
-def _weld(a: TriMesh, b: TriMesh, ax: int, cut: float, cell: float) -> TriMesh:
+def _weld(a: TriMesh, b: TriMesh, ax: int, cut: float, cell: float, origin=None) -> TriMesh:
     """Two halves of a surface cut on the plane x[ax] = cut (poisson_surface) as one mesh: each
     vertex of b's on the plane is replaced by a's vertex on the same edge of the octree's cells
-    (the nearest of a's vertices on the plane, where it is b's nearest too, within half a cell),
-    placed midway between the two; unused vertices are dropped."""
-    from scipy.spatial import cKDTree
-
+    (_edge_keys), placed midway between the two. Near a cell corner that lies on the surface the
+    halves may cross neighbouring edges (the corner's value on the other side of the iso-value):
+    there the vertices follow the order along the cut, each next to a welded one taking the one
+    next to its partner (_follow). Unused vertices are dropped."""
     def on_cut(m):
         used = np.unique(m.faces.ravel())
         return used[np.abs(m.vertices[used, ax] - cut) < 1e-3 * cell]
@@ -133,15 +131,59 @@ def _weld(a: TriMesh, b: TriMesh, ax: int, cut: float, cell: float) -> TriMesh:
     va, vb = a.vertices.copy(), b.vertices
     remap = np.arange(len(vb)) + len(va)
     if len(sa) and len(sb):
-        d, j = cKDTree(va[sa]).query(vb[sb], distance_upper_bound=0.5 * cell)
-        back = cKDTree(vb[sb]).query(va[sa])[1]
-        ok = np.isfinite(d)
-        ok[ok] &= back[j[ok]] == np.flatnonzero(ok)
-        ia, ib = sa[j[ok]], sb[ok]
-        va[ia] = 0.5 * (va[ia] + vb[ib])
-        remap[ib] = ia
+        plane = [i for i in range(3) if i != ax]
+        o = np.zeros(3) if origin is None else np.asarray(origin, float)
+        ka, kb = (_edge_keys((v[:, plane] - o[plane]) / cell) for v in (va[sa], vb[sb]))
+        pos = {k: int(i) for i, k in zip(sa, ka)}
+        match = {pos[k]: int(i) for i, k in zip(sb, kb) if k in pos}  # a's vertex -> b's
+        _follow(match, _cut_neighbours(a.faces, set(sa.tolist())), _cut_neighbours(b.faces, set(sb.tolist())))
+        if match:
+            ia, ib = np.array(list(match.keys()), np.int64), np.array(list(match.values()), np.int64)
+            va[ia] = 0.5 * (va[ia] + vb[ib])
+            remap[ib] = ia
     mesh = TriMesh(np.concatenate([va, vb]), np.concatenate([a.faces, remap[b.faces]]))
     return remove_vertices(mesh, np.zeros(len(mesh.vertices), bool))
+
+
+def _cut_neighbours(faces: np.ndarray, on_cut: set) -> dict:
+    """Each vertex on the cut: its neighbours along the cut (the open edges between two of them)."""
+    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    u, c = np.unique(e, axis=0, return_counts=True)
+    out: dict = {}
+    for i, j in u[c == 1].tolist():
+        if i in on_cut and j in on_cut:
+            out.setdefault(i, []).append(j)
+            out.setdefault(j, []).append(i)
+    return out
+
+
+def _follow(match: dict, near_a: dict, near_b: dict) -> None:
+    """Weld the vertices left unmatched along the cut (in place): a's vertex next to a welded one
+    takes the one b's partner has next to it, when that is the only one left there."""
+    done_b = set(match.values())
+    grew = True
+    while grew:
+        grew = False
+        for u in sorted(set(near_a) - set(match)):
+            for w in near_a[u]:
+                if w not in match:
+                    continue
+                free = [x for x in near_b.get(match[w], []) if x not in done_b]
+                if len(free) == 1:
+                    match[u] = free[0]
+                    done_b.add(free[0])
+                    grew = True
+                    break
+
+
+def _edge_keys(uv: np.ndarray) -> list:
+    """The edge of the cells' grid (unit cells) each point of a plane lies on, from its two
+    coordinates: the whole one (the line) and the cell along it: (which, line, cell)."""
+    near = np.abs(uv - np.round(uv))
+    which = (near[:, 1] < near[:, 0]).astype(int)  # 0: on a line u = whole; 1: v = whole
+    line = np.round(uv[np.arange(len(uv)), which]).astype(np.int64)
+    along = np.floor(uv[np.arange(len(uv)), 1 - which]).astype(np.int64)
+    return list(zip(which.tolist(), line.tolist(), along.tolist()))
 
 
 def poisson_cell(points, depth: int) -> float:

@@ -32,3 +32,32 @@ def test_points_along_sparse_stripes_keep_poisson_surface_that_the_trim_cut_away
     assert np.mean(d_plain < 0.005) < 0.5  # trimmed into strips along the sparse samples
     assert np.mean(d_filled < 0.005) > 0.9
     assert np.abs(np.linalg.norm(filled.vertices, axis=1) - 1).max() < 0.02  # and nothing invented off the sphere
+
+
+def test_poisson_in_two_halves_is_the_whole_surface_welded_along_the_cut(monkeypatch):
+    """poisson_surface with a pool cuts a large cloud in two, solves each half on the whole
+    cloud's octree and welds them: a closed surface stays closed (every edge between two faces),
+    within a fraction of a cell of the one solve; the same mesh, threads or one after the other."""
+    from concurrent.futures import ThreadPoolExecutor
+    from turntable_scanner.core import meshing
+    from scipy.spatial import cKDTree
+    rng = np.random.default_rng(0)
+    n = rng.normal(size=(30000, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    pts = n * np.array([1.6, 1.0, 0.8])  # an ellipsoid, longest along x (the cut's axis)
+    nrm = n / np.array([1.6, 1.0, 0.8])
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    monkeypatch.setattr(meshing, "SPLIT_MIN_POINTS", 10000)
+    depth = 6
+    whole = meshing.poisson_surface(pts, nrm, depth)
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        split = meshing.poisson_surface(pts, nrm, depth, pool)
+        again = meshing.poisson_surface(pts, nrm, depth, pool, wait=False)()
+    assert np.array_equal(split.vertices, again.vertices) and np.array_equal(split.faces, again.faces)
+    edges = np.sort(np.concatenate([split.faces[:, [0, 1]], split.faces[:, [1, 2]], split.faces[:, [2, 0]]]), axis=1)
+    _, count = np.unique(edges, axis=0, return_counts=True)
+    assert (count == 2).all()  # closed: no crack along the cut
+    cell = meshing.poisson_cell(pts, depth)
+    d, _ = cKDTree(whole.vertices).query(split.vertices)
+    assert np.percentile(d, 99) < 0.2 * cell and d.max() < cell
+    assert abs(len(split.vertices) - len(whole.vertices)) < 0.01 * len(whole.vertices)
