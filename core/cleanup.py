@@ -82,7 +82,7 @@ def full_turn(scan: Scan) -> bool:
     return abs(scan.frames[-1].angle_deg + step - scan.frames[0].angle_deg - 360.0) < 1e-6
 
 
-def sampling_distances(c: Cloud, scan: Scan, image_skip: int = 1) -> tuple[float, float]:
+def sampling_distances(c: Cloud, scan: Scan, image_skip: int = 1, along: float | None = None) -> tuple[float, float]:
     """(scale, link) of a turntable cloud, which is dense along each stripe and sparse between
     frames, the gap between stripes growing with the distance from the axis:
 
@@ -91,8 +91,10 @@ def sampling_distances(c: Cloud, scan: Scan, image_skip: int = 1) -> tuple[float
       nearest-neighbour distance alone, they cut the surface into strips);
     - link: twice that gap at the 95th percentile radius, which joins a point to the neighbouring
       stripes almost everywhere (the median gap would cut the outer parts into islands).
+
+    `along`: the cloud's cloud.mean_spacing, when the caller has it.
     """
-    along = cloudmod.mean_spacing(c.points)
+    along = cloudmod.mean_spacing(c.points) if along is None else along
     step = frame_step_rad(scan, image_skip)
     if step == 0 or len(c) == 0:
         return along, 2.0 * along
@@ -180,17 +182,19 @@ def self_calibrate(c: Cloud, normals: np.ndarray, scan: Scan, settings: dict, sc
     return (fixed, fixed_normals, section, counts) if apply else (c, normals, section, None)
 
 
-def clean_cloud(c: Cloud, settings: dict, scale: float, link: float | None = None) -> tuple[Cloud, dict]:
+def clean_cloud(c: Cloud, settings: dict, scale: float, link: float | None = None,
+                spacing: float | None = None) -> tuple[Cloud, dict]:
     """The report's k-NN density outlier removal (with `outlier_relative`, relative to each point's
     spacing along its stripe), optional statistical removal, then removal of
     small isolated clusters (components linked within `link`, default 2 x the sampling scale), but
-    for those seen in at least `cluster_min_frames` frames (cloud.small_clusters)."""
+    for those seen in at least `cluster_min_frames` frames (cloud.small_clusters). `spacing`: the
+    cloud's cloud.mean_spacing, when the caller has it."""
     counts = {"in_volume": len(c)}
     k = int(settings.get("outlier_k", 8))
     if k > 0 and len(c) > k:
         along = None
         if settings.get("outlier_relative", False):  # relative to each point's spacing along its stripe
-            spacing = cloudmod.mean_spacing(c.points)
+            spacing = cloudmod.mean_spacing(c.points) if spacing is None else spacing
             along = np.maximum(cloudmod.stripe_neighbours(c.points, c.frame)[1], spacing)
             along[~np.isfinite(along)] = spacing
         c = c.subset(cloudmod.density_outliers(c.points, k=k, std_ratio=float(settings.get("outlier_std", 3.0)),

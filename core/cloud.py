@@ -81,9 +81,10 @@ def small_clusters(points: np.ndarray, radius: float, min_fraction: float = 0.01
     labels = labels[member.ravel()]
     counts = np.bincount(labels)
     keep = counts >= max(1, int(min_fraction * n))
-    if frames is not None and min_frames > 0:
-        pairs = np.unique(np.stack([labels, np.asarray(frames)], axis=1), axis=0)
-        keep |= np.bincount(pairs[:, 0], minlength=len(counts)) >= min_frames
+    if frames is not None and min_frames > 0:  # distinct (component, frame) pairs, as one integer key each
+        f = np.unique(np.asarray(frames), return_inverse=True)[1].ravel()
+        pairs = np.unique(labels.astype(np.int64) * (int(f.max()) + 1) + f) // (int(f.max()) + 1)
+        keep |= np.bincount(pairs, minlength=len(counts)) >= min_frames
     return keep[labels]
 
 
@@ -103,8 +104,11 @@ def oriented_normals(points: np.ndarray, viewpoints: np.ndarray, k: int = 16,
         pc.estimate_normals(o3d.geometry.KDTreeSearchParamRadius(radius=radius))
         # points with too few neighbours inside the radius fall back to the k nearest
         n = np.asarray(pc.normals).copy()
-        counts = cKDTree(points).query_ball_point(points, radius, return_length=True)
-        sparse = counts < k
+        # fewer than k points (itself included) within the radius: its k-th nearest lies beyond it
+        sparse = np.ones(len(points), bool)
+        if k <= len(points):
+            kth = cKDTree(points).query(points, k=k, distance_upper_bound=radius)[0]  # inf: none that near
+            sparse = kth.reshape(len(points), -1)[:, -1] > radius
         if sparse.any():
             pc2 = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
             pc2.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(knn=k))

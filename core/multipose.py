@@ -133,8 +133,9 @@ def _cleaned(scan, raw, settings: dict, skip: int, read: FramesRead) -> CleanedP
     arguments: it runs in a worker process (core.workers)."""
     part = StageTimer()
     with part.stage("filter"):
-        scale, link = sampling_distances(raw, scan, skip)
-        c, n_counts = clean_cloud(raw, settings, scale, link)
+        spacing = cloudmod.mean_spacing(raw.points)
+        scale, link = sampling_distances(raw, scan, skip, spacing)
+        c, n_counts = clean_cloud(raw, settings, scale, link, spacing)
     with part.stage("normals"):
         nrm = cloud_normals(c, settings, scale)
     with part.stage("lasers"):  # each pass's two lasers brought together before the poses are

@@ -65,8 +65,9 @@ def reconstruct(source, preset: dict, out_dir=None, truth_path=None, progress_st
             "hits the object, its power, and the threshold", scan_dir)
 
     with timer.stage("filter"):
-        scale, link = sampling_distances(raw, scan, int(settings.get("image_skip", 1)))
-        cloud, counts = clean_cloud(raw, settings, scale, link)
+        spacing = cloudmod.mean_spacing(raw.points)
+        scale, link = sampling_distances(raw, scan, int(settings.get("image_skip", 1)), spacing)
+        cloud, counts = clean_cloud(raw, settings, scale, link, spacing)
     counts = {"detected": builder.points_detected, **counts}
     extra = {"checks": builder.checks.summary(scan), **(extra or {})}
     with timer.stage("normals"):
