@@ -190,7 +190,7 @@ def subpixel_runs(idx: np.ndarray, val: np.ndarray, shape: tuple[int, int], thre
     keep = (width >= min_width) & (width <= max_width)
     # a run beside a dip taken out holds light of the other stripe in its flank, and one of the
     # two is usually a stripe cut by the edge: cut
-    cut = np.isin(idx[starts] - 1, split) | np.isin(idx[starts + width - 1] + 1, split)
+    cut = _among(idx[starts] - 1, split) | _among(idx[starts + width - 1] + 1, split)
     if keep.any():  # one-sided (the peak at one end of the run only) and cut there by an edge
         ends = starts + width - 1
         at_start, at_end = val[starts] >= AT_PEAK * peak, val[ends] >= AT_PEAK * peak
@@ -205,8 +205,8 @@ def subpixel_runs(idx: np.ndarray, val: np.ndarray, shape: tuple[int, int], thre
             # cut: nothing past the peak end, or another stripe right past it (a dip between the two,
             # a pixel under the threshold or one taken out by _split_at_dips)
             pc2 = np.where(at_end[one], pc + 1, pc - 1)
-            beside = np.isin(np.where(at_end[one], past + 1, past - 1), idx) & (pc2 >= 0) & (pc2 < w)
-            c1 = one[(outside < CUT_FRACTION * peak[one]) | beside | np.isin(past, split)]
+            beside = _among(np.where(at_end[one], past + 1, past - 1), idx) & (pc2 >= 0) & (pc2 < w)
+            c1 = one[(outside < CUT_FRACTION * peak[one]) | beside | _among(past, split)]
             cut[c1] = True
             if flank_drop > 0:  # the flank of a stripe cut near its centre: its centre of gravity is off
                 far = np.where(at_end[c1], val[starts[c1]], val[ends[c1]])  # the run's other end
@@ -226,6 +226,14 @@ def subpixel_runs(idx: np.ndarray, val: np.ndarray, shape: tuple[int, int], thre
         rows, u, peak, cut = rows[rows_keep], u[rows_keep], peak[rows_keep], cut[rows_keep]
     confidence = np.clip((peak - threshold) / max(threshold, 1e-6), 0.0, 1.0)
     return StripePoints((rows * row_step).astype(np.int32), u, confidence, cut)
+
+
+def _among(x: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """np.isin(x, values) for sorted values (flat pixel indices): a binary search each."""
+    if values.size == 0:
+        return np.zeros(np.shape(x), bool)
+    pos = np.searchsorted(values, x)
+    return values[np.minimum(pos, values.size - 1)] == x
 
 
 def _split_at_dips(idx: np.ndarray, val: np.ndarray, w: int):
