@@ -136,7 +136,7 @@ def _weld(a: TriMesh, b: TriMesh, ax: int, cut: float, cell: float, origin=None)
         ka, kb = (_edge_keys((v[:, plane] - o[plane]) / cell) for v in (va[sa], vb[sb]))
         pos = {k: int(i) for i, k in zip(sa, ka)}
         match = {pos[k]: int(i) for i, k in zip(sb, kb) if k in pos}  # a's vertex -> b's
-        _follow(match, _cut_neighbours(a.faces, set(sa.tolist())), _cut_neighbours(b.faces, set(sb.tolist())))
+        _follow(match, _cut_neighbours(a.faces, sa), _cut_neighbours(b.faces, sb))
         if match:
             ia, ib = np.array(list(match.keys()), np.int64), np.array(list(match.values()), np.int64)
             va[ia] = 0.5 * (va[ia] + vb[ib])
@@ -145,15 +145,19 @@ def _weld(a: TriMesh, b: TriMesh, ax: int, cut: float, cell: float, origin=None)
     return remove_vertices(mesh, np.zeros(len(mesh.vertices), bool))
 
 
-def _cut_neighbours(faces: np.ndarray, on_cut: set) -> dict:
-    """Each vertex on the cut: its neighbours along the cut (the open edges between two of them)."""
-    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
-    u, c = np.unique(e, axis=0, return_counts=True)
+def _cut_neighbours(faces: np.ndarray, on_cut: np.ndarray) -> dict:
+    """Each vertex on the cut: its neighbours along the cut (the open edges between two of them;
+    an edge lies only in faces that hold both its ends, so only those faces are looked at)."""
+    flag = np.zeros(int(faces.max()) + 1, bool)
+    flag[on_cut] = True
+    f = faces[flag[faces].sum(axis=1) >= 2]
+    e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+    e = e[flag[e].all(axis=1)]
+    key, count = np.unique(e[:, 0] * (int(faces.max()) + 1) + e[:, 1], return_counts=True)
     out: dict = {}
-    for i, j in u[c == 1].tolist():
-        if i in on_cut and j in on_cut:
-            out.setdefault(i, []).append(j)
-            out.setdefault(j, []).append(i)
+    for i, j in zip(*np.divmod(key[count == 1], int(faces.max()) + 1)):
+        out.setdefault(int(i), []).append(int(j))
+        out.setdefault(int(j), []).append(int(i))
     return out
 
 
