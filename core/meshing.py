@@ -35,12 +35,13 @@ def poisson(points, normals, depth: int = 9, trim: float = 1.5, spacing=None, po
     return remove_vertices(mesh, dist > trim * np.maximum(local, 1e-12))
 
 
-# A cloud of at least this many points is solved in two halves (poisson_surface), each with a margin
-# of this many finest cells of the other half's points: the halves' surfaces agree at the cut to
-# within 0.002 cells at the median, 0.14 at most (Suzanne, 3 poses, depth 8, margin 16), and each
-# half costs 62 % of the whole (2.6 s against 4.2 s: `make bench`), so two processes halve the wait.
+# With a pool (core.workers), a cloud of at least this many points is solved in two halves
+# (poisson_surface), each with a margin of this many finest cells of the other half's points: on
+# Suzanne's 3 poses (`make bench`, depth 8) the welded surface lies within 0.29 cells of the one
+# solve at the 99th percentile, and each half costs 53 % of the whole (2 x 2.2 s against 4.2 s one
+# after the other; 2.45 s side by side, the two cores sharing the memory).
 SPLIT_MIN_POINTS = 100_000
-SPLIT_MARGIN_CELLS = 16
+SPLIT_MARGIN_CELLS = 8
 _QUIET = threading.Lock()
 FULL_DEPTH = 5  # PoissonRecon's octree is complete to this depth: a cut on its cells' faces crosses no leaf
 
