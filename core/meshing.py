@@ -37,11 +37,12 @@ def poisson(points, normals, depth: int = 9, trim: float = 1.5, spacing=None, po
 
 # With a pool (core.workers), a cloud of at least this many points is solved in two halves
 # (poisson_surface), each with a margin of this many finest cells of the other half's points: on
-# Suzanne's 3 poses (`make bench`, depth 8) the welded surface lies within 0.29 cells of the one
-# solve at the 99th percentile, and each half costs 53 % of the whole (2 x 2.2 s against 4.2 s one
-# after the other; 2.45 s side by side, the two cores sharing the memory).
+# Suzanne's 3 poses (`make bench`, depth 8) the welded surface lies within 0.19 cells of the one
+# solve at the 99th percentile, and each half costs 58 % of the whole (2 x 2.45 s against 4.2 s one
+# after the other; 2.45-2.6 s side by side, the two cores sharing the memory). A margin of 8 cells
+# saved 0.2 s but cost the bird bath 0.05 points of backward accuracy.
 SPLIT_MIN_POINTS = 100_000
-SPLIT_MARGIN_CELLS = 8
+SPLIT_MARGIN_CELLS = 16
 _QUIET = threading.Lock()
 FULL_DEPTH = 5  # PoissonRecon's octree is complete to this depth: a cut on its cells' faces crosses no leaf
 
