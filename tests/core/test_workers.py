@@ -1,6 +1,6 @@
 """core.workers: a multi-pose reconstruction gives the same files, byte for byte, whether its
-independent steps (each pose's clean-up, each pose's registration to pose 0, the Poisson solve,
-the OBJ and STL writes) run in forked worker processes or in threads."""
+independent steps (each pose's clean-up, each pose's registration to pose 0, the two halves of the
+Poisson solve, the OBJ's lines) run in forked worker processes or in threads."""
 
 import json
 
@@ -36,8 +36,9 @@ def test_pool_forks_processes_where_safe_and_gives_threads_when_told(monkeypatch
 
 RECONSTRUCT = """
 import json, sys
-from turntable_scanner.core import workers
+from turntable_scanner.core import meshing, workers
 from turntable_scanner.core.pipeline import reconstruct
+meshing.SPLIT_MIN_POINTS = 1000  # this small scan's Poisson in two halves too
 from turntable_scanner.core.presets import load_preset, with_overrides
 assert workers.fork_is_safe()  # this process loads no bpy and runs no other thread
 preset = with_overrides(load_preset("quick"), **{"capture.frames": 48, "capture.resolution_percent": 20})
