@@ -454,7 +454,7 @@ def scan_file(mesh_spec: str, out_dir, preset: dict, resume: bool = False, progr
                      object_name=name, units=check["units"], **chunk)
     job.run()
     if not reconstruct:
-        return {"scan_dir": str(job.jobs[0].scan_dir)}
+        return {"scan_dir": str(job.jobs[0].scan_dir), "scan_dirs": [str(j.scan_dir) for j in job.jobs]}
     return job.reconstruct(progress_stream, extra, registration)
 
 
@@ -517,7 +517,7 @@ def _raycast_scan(mesh, name, out_dir, preset, resume, progress_stream, reconstr
                                    progress_stream=progress_stream, object_name=name, resume=resume, units=units,
                                    **chunk)
     if not reconstruct:
-        return {"scan_dir": str(scans[0].root)}
+        return {"scan_dir": str(scans[0].root), "scan_dirs": [str(s.root) for s in scans]}
     source = scans[0].root if len(scans) == 1 else out_dir
     return pipeline.reconstruct(source, preset, out_dir=out_dir, progress_stream=progress_stream, timer=timer,
                                 extra=extra, registration=registration)

@@ -385,7 +385,7 @@ def _scan(args) -> int:
     if not batch:
         report = scan_one(objects[0][1], args.out)
         if args.no_reconstruct:
-            print(f"Frames and scan.json in {report['scan_dir']}")
+            print("Frames and scan.json in " + ", ".join(report.get("scan_dirs") or [report["scan_dir"]]))
             return EXIT_OK
         return _done(report, args.out, None)
     rows = run_batch(objects, args.out, scan_one, sys.stderr)

@@ -142,3 +142,11 @@ def test_poses_flag_scans_registers_and_reports_each_pose(tmp_path, capsys):
     assert rc == cli.EXIT_OK and poses[1]["rotation_error_deg"] < 0.5
     assert "pose scan_01: ok" in capsys.readouterr().out
     assert report["scans"][1]["pose"]["label"] == "x180"
+
+
+def test_scan_without_reconstruction_names_every_pose_folder(tmp_path, capsys):
+    out = tmp_path / "s"
+    assert cli.run(["scan", "suzanne", "--out", str(out), "--preset", "quick", "--frames", "8", "--resolution", "10",
+                    "--engine", "raycast", "--poses", "2", "--no-reconstruct"]) == 0
+    said = capsys.readouterr().out
+    assert str(out / "scan_00") in said and str(out / "scan_01") in said
