@@ -222,6 +222,21 @@ def shell_open(spacing: float = SPACING) -> TriMesh:
     return _grids([np.stack([gx, gy, z], -1)])
 
 
+def stepped_blocks() -> TriMesh:
+    """Three boxes side by side and stacked (0.2 m long): no rotational symmetry, so registration
+    is not ambiguous; each box's faces subdivided three times (vertices to evaluate backward on).
+    The test object of registration, the worker processes and the self-calibration table."""
+    import open3d as o3d
+    parts = [((0.2, 0.12, 0.05), (0, 0, 0)), ((0.08, 0.12, 0.1), (0, 0, 0.05)), ((0.05, 0.04, 0.06), (0.15, 0.08, 0.05))]
+    vs, fs, n = [], [], 0
+    for size, corner in parts:
+        b = o3d.geometry.TriangleMesh.create_box(*size).subdivide_midpoint(3)
+        vs.append(np.asarray(b.vertices) + corner)
+        fs.append(np.asarray(b.triangles) + n)
+        n += len(vs[-1])
+    return TriMesh(np.concatenate(vs), np.concatenate(fs))
+
+
 OBJECTS = {
     "vase_revolution": vase_revolution,
     "vase_ribbed20": vase_ribbed,

@@ -22,24 +22,12 @@ from pathlib import Path
 import numpy as np
 
 
-def steps():
-    import open3d as o3d
-    from turntable_scanner.core.mesh_io import TriMesh
-    parts = [((0.2, 0.12, 0.05), (0, 0, 0)), ((0.08, 0.12, 0.1), (0, 0, 0.05)), ((0.05, 0.04, 0.06), (0.15, 0.08, 0.05))]
-    vs, fs, n = [], [], 0
-    for size, corner in parts:
-        b = o3d.geometry.TriangleMesh.create_box(*size).subdivide_midpoint(3)
-        vs.append(np.asarray(b.vertices) + corner)
-        fs.append(np.asarray(b.triangles) + n)
-        n += len(vs[-1])
-    return TriMesh(np.concatenate(vs), np.concatenate(fs))
-
-
 def load(spec: str, height: float):
     from turntable_scanner.core.mesh_io import TriMesh, read_mesh
     from turntable_scanner.core.self_calibration import blob
     if spec == "steps":
-        return steps()
+        from turntable_scanner.core.procedural import stepped_blocks
+        return stepped_blocks()
     if spec == "blob":
         return blob()
     path, _, up = spec.partition("@")

@@ -16,19 +16,6 @@ from turntable_scanner.core.evaluate import sample_faces_with_normals
 from turntable_scanner.core.mesh_io import TriMesh
 
 
-def steps():
-    """An asymmetric block of three boxes (no rotational symmetry)."""
-    import open3d as o3d
-    parts = [((0.2, 0.12, 0.05), (0, 0, 0)), ((0.08, 0.12, 0.1), (0, 0, 0.05)), ((0.05, 0.04, 0.06), (0.15, 0.08, 0.05))]
-    vs, fs, n = [], [], 0
-    for size, corner in parts:
-        b = o3d.geometry.TriangleMesh.create_box(*size).subdivide_midpoint(3)  # vertices to evaluate backward on
-        vs.append(np.asarray(b.vertices) + corner)
-        fs.append(np.asarray(b.triangles) + n)
-        n += len(vs[-1])
-    return TriMesh(np.concatenate(vs), np.concatenate(fs))
-
-
 def cylinder():
     import open3d as o3d
     return TriMesh.from_open3d(o3d.geometry.TriangleMesh.create_cylinder(radius=0.06, height=0.15, resolution=48))
@@ -55,7 +42,7 @@ def errors(a, true, cloud):
 
 @pytest.mark.parametrize("label,turn", [("x180", 7.3), ("x90", -4.1)])
 def test_nominal_prior_and_icp_recover_the_true_transform(label, turn):
-    tgt, src, true, nominal = pose_clouds(steps(), label, turn)
+    tgt, src, true, nominal = pose_clouds(PR.stepped_blocks(), label, turn)
     a = R.register_pair(src, tgt, nominal)
     e = errors(a, true, src)
     assert a.status == "ok" and a.fitness > 0.5
@@ -63,7 +50,7 @@ def test_nominal_prior_and_icp_recover_the_true_transform(label, turn):
 
 
 def test_global_registration_without_prior_recovers_it_and_is_deterministic():
-    tgt, src, true, _ = pose_clouds(steps(), "x90", 6.0)
+    tgt, src, true, _ = pose_clouds(PR.stepped_blocks(), "x90", 6.0)
     a = R.register_pair(src, tgt, None, seed=3)
     assert a.method.startswith("fpfh-ransac")
     e = errors(a, true, src)
@@ -146,7 +133,7 @@ def test_different_surfaces_the_reference_cannot_tell_apart_are_ambiguous():
 def test_a_wrong_pose_fails_against_the_clouds_own_noise():
     """The refined alignment of the asymmetric block passes; the same alignment turned 2 degrees
     (or moved by 1 % of L) has residuals far above what the clouds' own stripes allow."""
-    tgt, src, true, nominal = pose_clouds(steps(), "x90", 4.0)
+    tgt, src, true, nominal = pose_clouds(PR.stepped_blocks(), "x90", 4.0)
     L = R.longest_axis(tgt.points)
     refiner = R.Refiner(src, tgt, L)
     good = refiner.refine(true)
@@ -166,7 +153,7 @@ def test_a_wrong_pose_fails_against_the_clouds_own_noise():
 def test_a_noisy_detailed_surface_passes_where_a_fixed_limit_failed():
     """Noise of 0.25 % of L on both clouds: the right alignment's RMSE is above the old fixed
     0.3 % of L, but within what the clouds' own stripes show; it passes, and stays right."""
-    tgt, src, true, nominal = pose_clouds(steps(), "x180", 7.3)
+    tgt, src, true, nominal = pose_clouds(PR.stepped_blocks(), "x180", 7.3)
     L = R.longest_axis(tgt.points)
     rng = np.random.default_rng(0)
     noisy = [R.PoseCloud(c.points + rng.normal(0, 0.0025 * L, c.points.shape), c.normals) for c in (tgt, src)]
@@ -225,7 +212,7 @@ def test_a_sheet_turned_over_is_matched_across_its_two_sides():
 
 
 def test_three_poses_go_through_the_pose_graph():
-    mesh = steps()
+    mesh = PR.stepped_blocks()
     c0, c1, t1, n1 = pose_clouds(mesh, "x180", 5.0)
     _, c2, t2, n2 = pose_clouds(mesh, "y90", -3.0)
     aligns, graph = R.register_poses([c0, c1, c2], [np.eye(3), n1, n2])
@@ -236,7 +223,7 @@ def test_three_poses_go_through_the_pose_graph():
 
 
 def test_report2020_registration_recovers_the_true_transform_unvalidated():
-    tgt, src, true, _ = pose_clouds(steps(), "x90", 6.0)
+    tgt, src, true, _ = pose_clouds(PR.stepped_blocks(), "x90", 6.0)
     aligns, graph = R.register_poses_report2020([tgt, src], seed=0)
     assert graph is None and [a.status for a in aligns] == ["reference", "ok"]
     a = aligns[1]
@@ -271,7 +258,7 @@ def two_pose_scans(tmp_path_factory):
     from turntable_scanner.core.simulate import simulate_poses
     preset = with_overrides(load_preset("quick"), **{"capture.frames": 72, "capture.resolution_percent": 25})
     out = {}
-    for name, mesh in (("steps", steps()), ("cylinder", cylinder()), ("marked", marked_cylinder())):
+    for name, mesh in (("steps", PR.stepped_blocks()), ("cylinder", cylinder()), ("marked", marked_cylinder())):
         d = tmp_path_factory.mktemp(name)
         simulate_poses(mesh, d, preset, "2", seed=1, settings=RaycastSettings(noise=2 / 255), object_name=name)
         out[name] = d

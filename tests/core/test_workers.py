@@ -4,23 +4,8 @@ Poisson solve, the OBJ's lines) run in forked worker processes or in threads."""
 
 import json
 
-import numpy as np
-
 from turntable_scanner.core import workers
-
-
-def blocks():
-    """An asymmetric block of three boxes (no rotational symmetry: registration is not ambiguous)."""
-    import open3d as o3d
-    from turntable_scanner.core.mesh_io import TriMesh
-    parts = [((0.2, 0.12, 0.05), (0, 0, 0)), ((0.08, 0.12, 0.1), (0, 0, 0.05)), ((0.05, 0.04, 0.06), (0.15, 0.08, 0.05))]
-    vs, fs, n = [], [], 0
-    for size, corner in parts:
-        b = o3d.geometry.TriangleMesh.create_box(*size).subdivide_midpoint(3)
-        vs.append(np.asarray(b.vertices) + corner)
-        fs.append(np.asarray(b.triangles) + n)
-        n += len(vs[-1])
-    return TriMesh(np.concatenate(vs), np.concatenate(fs))
+from turntable_scanner.core.procedural import stepped_blocks
 
 
 def test_pool_forks_processes_where_safe_and_gives_threads_when_told(monkeypatch):
@@ -57,7 +42,7 @@ def test_processes_and_threads_give_identical_files(tmp_path):
     from turntable_scanner.core.simulate import simulate_poses
     preset = with_overrides(load_preset("quick"), **{"capture.frames": 48, "capture.resolution_percent": 20})
     scans = tmp_path / "scans"
-    simulate_poses(blocks(), scans, preset, "3", seed=1, settings=RaycastSettings(noise=2 / 255), object_name="blocks")
+    simulate_poses(stepped_blocks(), scans, preset, "3", seed=1, settings=RaycastSettings(noise=2 / 255), object_name="blocks")
     reports = {}
     for kind in ("process", "thread"):
         env = {**os.environ, workers.ENV: kind, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}
