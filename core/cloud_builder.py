@@ -8,11 +8,11 @@ in-process as they are rendered; `read_and_add_all` reads them from disk in work
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .detect import detect_frame
+from .detect import detect_frame, fringe_runs
 from .images import RawFrame, read_raw
 from .progress import Progress
 from .scan_format import Scan
@@ -61,6 +61,12 @@ class CloudBuilder:
         self.floor = floor_margin(scan, settings)
         self._parts: list[tuple] = []
         self._pending: list[tuple] = []  # (frame, stripe points) detected, not yet triangulated
+        self._held: dict = {}  # laser id -> (frame, stripe points): its last frame, until the next is seen
+        # the turntable step between a laser's consecutive frames read, in degrees (with some slack)
+        per_laser = {}
+        for f in scan.frames:
+            per_laser[f.laser_id] = per_laser.get(f.laser_id, 0) + 1
+        self._step_deg = {k: 1.5 * 360.0 / n * int(settings.get("image_skip", 1)) for k, n in per_laser.items()}
         self._pending_points = 0
         self.frames_done = 0
         self.points_detected = 0
@@ -102,13 +108,29 @@ class CloudBuilder:
         """Book one detected frame, in frame order: content checks, points pending triangulation."""
         self.checks.frame(frame, self.scan.frame_path(frame), image, len(stripes), self.laser_color(frame), saturated, peak)
         self.points_detected += len(stripes)
-        if len(stripes):
-            self._pending.append((frame, stripes))
-            self._pending_points += len(stripes)
-            if self._pending_points >= self.BATCH_POINTS:
-                self._triangulate_pending()
+        self._hold(frame, stripes)
         self.frames_done += 1
         return len(stripes)
+
+    def _hold(self, frame, stripes) -> None:
+        """Keep a frame's stripe points back until the next frame of its laser is booked: the two
+        flag each other's runs lit by the sheet's fringe as cut (detect.fringe_runs)."""
+        held = self._held.pop(frame.laser_id, None)
+        turn = abs((frame.angle_deg - held[0].angle_deg + 180.0) % 360.0 - 180.0) if held is not None else None
+        if held is not None and 0 < turn <= self._step_deg.get(frame.laser_id, 0.0) and len(stripes):
+            mine, theirs = fringe_runs(stripes, held[1])
+            stripes = replace(stripes, cut=stripes.cut_flags() | mine)
+            held = (held[0], replace(held[1], cut=held[1].cut_flags() | theirs))
+        if held is not None:
+            self._queue(*held)
+        if len(stripes):
+            self._held[frame.laser_id] = (frame, stripes)
+
+    def _queue(self, frame, stripes) -> None:
+        self._pending.append((frame, stripes))
+        self._pending_points += len(stripes)
+        if self._pending_points >= self.BATCH_POINTS:
+            self._triangulate_pending()
 
     BATCH_POINTS = 100_000
 
@@ -186,6 +208,9 @@ class CloudBuilder:
                 yield (frame, *future.result())
 
     def cloud(self) -> Cloud:
+        for held in list(self._held.values()):  # the last frame of each laser
+            self._queue(*held)
+        self._held = {}
         self._triangulate_pending()
         if not self._parts:
             return Cloud()

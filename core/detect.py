@@ -17,7 +17,9 @@ Two detectors, chosen by name in a preset (`reconstruct.detector`):
   median, up to 0.93 %; flagged runs that start higher are off by 0.03-0.08 % at the median).
   Also cut: the two sides of a run split at a deep dip (DIP_FRACTION: two stripes side by side, an
   edge's and the surface's behind it), a flank that stops one pixel short of another stripe, and a
-  stripe's last row where it ends inside the image (lit over part of its height).
+  stripe's last row where it ends inside the image (lit over part of its height), and, told from
+  two consecutive frames (fringe_runs, applied by core.cloud_builder), a run lit by the sheet's
+  fringe: dimmer by half than the stripe in the same place a frame before or after.
 - `report2020`: the 2020 report exactly: 8-bit intensity max(R - 0.5 G - 0.5 B, 0), horizontal
   Gaussian window of length 5, the row's maximum if above the threshold (140) and a local maximum,
   at the pixel centre (no sub-pixel).
@@ -46,18 +48,28 @@ CUT_FRACTION = 0.05
 # edge meets the stripe on the surface behind that edge), and its centre of gravity lies between
 # them (the bird bath turned on its side: such runs at its rim lay 0.3-0.9 % of L off the surface)
 DIP_FRACTION = 0.5
+# from one frame to the next the turntable turns the surface under the sheet, so the stripe moves
+# over the image; where the sheet leaves a surface at an edge, the next frame's sheet centre lies
+# behind the edge and only its Gaussian tail lights the near side: a whole, two-sided but dimmer
+# profile in the same place. A run under this fraction of the peak of a run in the same row, within
+# FRINGE_REACH_PX, in the frame before or after is that fringe: its centre is where the surface
+# meets the sheet's tail, off the sheet's centre (the skull's side pose: 470 such runs, 0.54 % of L
+# off the truth at the median against 0.007 % for the other whole runs), so it is flagged cut
+FRINGE_FRACTION = 0.5
+FRINGE_REACH_PX = 1.0
 
 
 @dataclass(frozen=True)
 class StripePoints:
     """Detected stripe centres of one frame: image row index, continuous u (px), confidence 0..1,
     and whether the run was cut by an edge (`cut`: one-sided, its centre possibly biased; the
-    `two_sided` option drops those instead)."""
+    `two_sided` option drops those instead), and its peak intensity where the detector has it."""
 
     rows: np.ndarray
     u: np.ndarray
     confidence: np.ndarray
     cut: np.ndarray | None = None
+    peak: np.ndarray | None = None  # each run's brightest intensity (the sub-pixel detector's)
 
     def __len__(self):
         return int(self.rows.size)
@@ -225,7 +237,31 @@ def subpixel_runs(idx: np.ndarray, val: np.ndarray, shape: tuple[int, int], thre
         rows_keep = support >= min_support
         rows, u, peak, cut = rows[rows_keep], u[rows_keep], peak[rows_keep], cut[rows_keep]
     confidence = np.clip((peak - threshold) / max(threshold, 1e-6), 0.0, 1.0)
-    return StripePoints((rows * row_step).astype(np.int32), u, confidence, cut)
+    return StripePoints((rows * row_step).astype(np.int32), u, confidence, cut, peak)
+
+
+def fringe_runs(a: StripePoints, b: StripePoints) -> tuple[np.ndarray, np.ndarray]:
+    """The runs of two consecutive frames (of one laser) that are the sheet's fringe
+    (FRINGE_FRACTION): masks over a's runs and b's. Without peaks (the report's detector), none."""
+    if a.peak is None or b.peak is None or not len(a) or not len(b):
+        return np.zeros(len(a), bool), np.zeros(len(b), bool)
+    return _dimmer_than_beside(a, b), _dimmer_than_beside(b, a)
+
+
+def _dimmer_than_beside(a: StripePoints, b: StripePoints) -> np.ndarray:
+    """Per run of a: a run of b in the same row within FRINGE_REACH_PX peaks above its peak /
+    FRINGE_FRACTION."""
+    stride = float(max(a.u.max(), b.u.max())) + 4 * FRINGE_REACH_PX + 8  # one row's keys never reach the next row's
+    kb = b.rows * stride + b.u
+    order = np.argsort(kb, kind="stable")
+    kb = kb[order]
+    ka = a.rows * stride + a.u
+    i = np.searchsorted(kb, ka)
+    out = np.zeros(len(a), bool)
+    for j in (np.clip(i - 1, 0, len(kb) - 1), np.clip(i, 0, len(kb) - 1)):
+        near = np.abs(kb[j] - ka) <= FRINGE_REACH_PX
+        out |= near & (a.peak < FRINGE_FRACTION * b.peak[order[j]])
+    return out
 
 
 def _among(x: np.ndarray, values: np.ndarray) -> np.ndarray:

@@ -253,3 +253,22 @@ def test_the_flank_of_a_stripe_cut_beside_another_stripe_is_flagged():
     img[:, 10:13, 0] = [0.12, 0.33, 0.12]
     img[:, 14:18, 0] = [0.0, 0.5, 0.98, 0.37]
     assert not detect_subpixel(stripe_intensity(img), threshold=0.08, min_support=0).cut_flags().any()
+
+
+def test_a_run_dimmer_than_the_stripe_in_the_same_place_a_frame_before_is_the_sheets_fringe():
+    """Where the sheet leaves a surface at an edge, the next frame's sheet centre lies behind the
+    edge and its tail lights the near side: a whole profile, dimmer, in the same place (the skull's
+    side pose, frame 288: 0.10 / 0.42 / 0.17 where frame 287 saturated). A stripe that moved, or
+    that stays as bright, is not."""
+    from turntable_scanner.core.detect import StripePoints, fringe_runs
+    ones = np.ones(3)
+    before = StripePoints(np.array([10, 11, 12]), np.array([50.0, 50.2, 50.4]), ones, np.zeros(3, bool),
+                          np.array([1.0, 1.0, 1.0]))
+    after = StripePoints(np.array([10, 11, 12, 13]), np.array([50.5, 50.6, 53.0, 70.0]), np.ones(4),
+                         np.zeros(4, bool), np.array([0.42, 0.9, 0.3, 0.2]))
+    a, b = fringe_runs(before, after)
+    assert not a.any() and b.tolist() == [True, False, False, False]
+    a, b = fringe_runs(after, before)  # either order
+    assert a.tolist() == [True, False, False, False] and not b.any()
+    no_peak = StripePoints(after.rows, after.u, after.confidence)  # the report's detector: none
+    assert not fringe_runs(before, no_peak)[1].any()

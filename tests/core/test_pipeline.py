@@ -181,6 +181,30 @@ def test_cut_flank_drop_applies_to_the_poses_of_a_merge_only():
         assert CloudBuilder(scan, preset["reconstruct"], merge=merge).add_frame(scan.frames[0], img) == n
 
 
+def test_consecutive_frames_flag_the_sheets_fringe_as_cut():
+    """The builder holds each frame's runs until the next frame of its laser is booked, and the two
+    flag each other's fringe runs (detect.fringe_runs) as cut: flagged, not dropped."""
+    from turntable_scanner.core.cloud_builder import CloudBuilder
+    from turntable_scanner.core.presets import load_preset, with_overrides
+    from turntable_scanner.core.rig_geometry import build_rig, image_size
+    from turntable_scanner.core.scan_format import Scan, turntable_frames
+    preset = with_overrides(load_preset("default"), **{"capture.resolution_percent": 10})
+    w, h = image_size(preset)
+    geo = build_rig(0.1, 0.2, w, h, preset["rig"])
+    every = turntable_frames(400)[0]
+    scan = Scan(geo.camera, [geo.laser], geo.turntable, every)
+    profile = np.array([0.3, 0.8, 1.0, 0.8, 0.3], np.float32)
+    fed = [(every[0], 1.0), (every[1], 0.4), (every[3], 1.0), (every[7], 0.4)]
+    b = CloudBuilder(scan, preset["reconstruct"])
+    for f, gain in fed:  # frame 1: the sheet's tail where frame 0 had its centre; frame 7: 4 steps on
+        img = np.zeros((h, w, 3), np.float32)
+        img[20:30, 80:85, 0] = gain * profile
+        b.add_frame(f, img)
+    c = b.cloud()
+    inner = (c.row > 20) & (c.row < 29)  # a stripe's end rows are cut anyway
+    assert len(c) == 40 and [bool(c.cut[inner & (c.frame == f.index)].any()) for f, _ in fed] == [False, True, False, False]
+
+
 def test_few_frames_do_not_bridge_the_gaps_between_stripes(tmp_path):
     """A torus in 36 frames: the gap between stripes is 9 x the spacing along them. Poisson with
     nothing between the stripes sagged off the surface there (3.4 % of L) and the trim, relative
