@@ -182,6 +182,17 @@ def self_calibrate(c: Cloud, normals: np.ndarray, scan: Scan, settings: dict, sc
     return (fixed, fixed_normals, section, counts) if apply else (c, normals, section, None)
 
 
+def filter_raw(raw: Cloud, scan: Scan, settings: dict, image_skip: int = 1) -> tuple[Cloud, dict, float, float]:
+    """A pass's raw cloud cleaned (clean_cloud) with its sampling scale and link
+    (sampling_distances), the raw cloud's spacing measured once for both: (cloud, filter counts,
+    scale, link). The first clean-up step of one pose, single (core.pipeline) or merged
+    (core.multipose)."""
+    spacing = cloudmod.mean_spacing(raw.points)
+    scale, link = sampling_distances(raw, scan, image_skip, spacing)
+    c, counts = clean_cloud(raw, settings, scale, link, spacing)
+    return c, counts, scale, link
+
+
 def clean_cloud(c: Cloud, settings: dict, scale: float, link: float | None = None,
                 spacing: float | None = None) -> tuple[Cloud, dict]:
     """The report's k-NN density outlier removal (with `outlier_relative`, relative to each point's

@@ -24,8 +24,8 @@ import numpy as np
 from . import cloud as cloudmod
 from . import registration as reg
 from . import workers
-from .cleanup import (LocalGap, clean_cloud, cloud_normals, fill_spacing, frame_step_rad, sampling_distances,
-                      self_calibrate, stripe_support)
+from .cleanup import (LocalGap, cloud_normals, fill_spacing, filter_raw, frame_step_rad, self_calibrate,
+                      stripe_support)
 from .cloud_builder import Cloud, CloudBuilder, floor_margin
 from .errors import InputError
 from .mesh_io import TriMesh, write_cloud
@@ -133,9 +133,7 @@ def _cleaned(scan, raw, settings: dict, skip: int, read: FramesRead) -> CleanedP
     arguments: it runs in a worker process (core.workers)."""
     part = StageTimer()
     with part.stage("filter"):
-        spacing = cloudmod.mean_spacing(raw.points)
-        scale, link = sampling_distances(raw, scan, skip, spacing)
-        c, n_counts = clean_cloud(raw, settings, scale, link, spacing)
+        c, n_counts, scale, link = filter_raw(raw, scan, settings, skip)
     with part.stage("normals"):
         nrm = cloud_normals(c, settings, scale)
     with part.stage("lasers"):  # each pass's two lasers brought together before the poses are

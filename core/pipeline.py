@@ -10,8 +10,8 @@ import time
 from pathlib import Path
 
 from . import cloud as cloudmod
-from .cleanup import (LocalGap, clean_cloud, cloud_normals, fill_spacing, frame_step_rad, full_turn, laser_consistency,
-                      sampling_distances, self_calibrate, stripe_support)
+from .cleanup import (LocalGap, cloud_normals, fill_spacing, filter_raw, frame_step_rad, full_turn, laser_consistency,
+                      self_calibrate, stripe_support)
 from .cloud_builder import CloudBuilder
 from .errors import InputError
 from .meshing import build_mesh
@@ -65,9 +65,7 @@ def reconstruct(source, preset: dict, out_dir=None, truth_path=None, progress_st
             "hits the object, its power, and the threshold", scan_dir)
 
     with timer.stage("filter"):
-        spacing = cloudmod.mean_spacing(raw.points)
-        scale, link = sampling_distances(raw, scan, int(settings.get("image_skip", 1)), spacing)
-        cloud, counts = clean_cloud(raw, settings, scale, link, spacing)
+        cloud, counts, scale, link = filter_raw(raw, scan, settings, int(settings.get("image_skip", 1)))
     counts = {"detected": builder.points_detected, **counts}
     extra = {"checks": builder.checks.summary(scan), **(extra or {})}
     with timer.stage("normals"):
