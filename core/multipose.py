@@ -39,7 +39,7 @@ from .triangulate import axial_radial
 
 MODES = SCHEMA["reconstruct"]["registration"][1]  # report2020: the 2020 report's Open3D registration, unvalidated
 POSE_CLOUD = "pose_cloud.npz"  # in scan_NN/: that pose's cleaned cloud, from a per-pose task
-POSE_CLOUD_VERSION = 2  # 2: support along grazing stripes (cloud.along_stripes rows)
+POSE_CLOUD_VERSION = 3  # 2: support along grazing stripes (cloud.along_stripes rows); 3: fringe runs flagged cut
 _CLOUD_FIELDS = ("points", "viewpoints", "confidence", "laser_id", "frame", "row", "cut")
 
 
