@@ -13,6 +13,23 @@ import pytest
 
 DATA = Path(__file__).parent / "data"
 
+# What the suite needs on the disk at its peak (the extension test's zip and extracted wheels, build/wheels,
+# the frames of the module fixtures), besides the .venv.
+DISK_NEEDED_GB = 3.0
+
+
+def pytest_report_header(config):
+    """Free disk where the tests write, so a run that fails with ENOSPC says so at its top."""
+    import shutil
+    import tempfile
+    where = {"tmp": Path(config.option.basetemp or tempfile.gettempdir()), "repo": Path(__file__).parents[1]}
+    free = {k: shutil.disk_usage(p if p.exists() else p.parent).free / 2**30 for k, p in where.items()}
+    lines = ["free disk: " + ", ".join(f"{k} {where[k]} {v:.1f} GB" for k, v in free.items())]
+    if min(free.values()) < DISK_NEEDED_GB:
+        lines.append(f"WARNING: the suite needs about {DISK_NEEDED_GB:.0f} GB free at its peak; "
+                     "tests that write frames may fail with 'No space left on device'")
+    return lines
+
 
 def synthetic_stripe_image(centres, width=200, sigma=2.0, peak=0.8, noise=2 / 255, seed=0):
     """Rows of a red Gaussian stripe at the given sub-pixel centres (continuous u), as linear RGB."""

@@ -190,8 +190,20 @@ def test_zip_installs_enables_and_scans(tmp_path):
     installed = ext_dir / "user_default" / EXT_ID
     wheels_sp = ext_dir / ".local" / "lib" / f"python{sys.version_info[0]}.{sys.version_info[1]}" / "site-packages"
 
+    # The extracted wheels (1.3 GB) and the zip (0.4 GB) go whatever the outcome: a failed run that kept
+    # them filled a CI machine's disk and failed the tests after it.
+    try:
+        _install_and_scan(tmp_path, zip_path, env, venv_sp, ext_dir, installed, wheels_sp, timings)
+    finally:
+        shutil.rmtree(sandbox, ignore_errors=True)
+        zip_path.unlink(missing_ok=True)
+
+
+def _install_and_scan(tmp_path, zip_path, env, venv_sp, ext_dir, installed, wheels_sp, timings):
     # 2. Install and enable.
     res, log, timings["install_process"] = _run(INSTALL, "install", [venv_sp, str(zip_path)], env, tmp_path, 900)
+    zip_mib = zip_path.stat().st_size / 2**20
+    zip_path.unlink()
     timings["install"] = res["install_s"]
     assert Path(res["extensions_dir"]).resolve() == ext_dir.resolve(), \
         f"BLENDER_USER_RESOURCES was not used: extensions in {res['extensions_dir']}\n{log}"
@@ -233,8 +245,4 @@ def test_zip_installs_enables_and_scans(tmp_path):
                        f"(Blender provides only {sorted(BLENDER_PROVIDES)})")
     assert not res["repo_package_imported"], "the repository's turntable_scanner package got imported"
 
-    print(f"\nzip {zip_path.name}: {zip_path.stat().st_size / 2**20:.1f} MiB; "
-          + ", ".join(f"{k} {v:.1f} s" for k, v in timings.items()))
-    # 1.3 GB of extracted wheels per run: do not leave them in pytest's kept tmp dirs.
-    shutil.rmtree(sandbox, ignore_errors=True)
-    zip_path.unlink()
+    print(f"\nzip {zip_path.name}: {zip_mib:.1f} MiB; " + ", ".join(f"{k} {v:.1f} s" for k, v in timings.items()))
