@@ -105,14 +105,18 @@ def oriented_normals(points: np.ndarray, viewpoints: np.ndarray, k: int = 16,
         # points with too few neighbours inside the radius fall back to the k nearest
         n = np.asarray(pc.normals).copy()
         # fewer than k points (itself included) within the radius: its k-th nearest lies beyond it
-        sparse = np.ones(len(points), bool)
-        if k <= len(points):
-            kth = cKDTree(points).query(points, k=k, distance_upper_bound=radius)[0]  # inf: none that near
-            sparse = kth.reshape(len(points), -1)[:, -1] > radius
-        if sparse.any():
+        tree = cKDTree(points)
+        kk = min(k, len(points))
+        kth = tree.query(points, k=kk, distance_upper_bound=radius)[0]  # inf: none that near
+        sparse = np.flatnonzero(kth.reshape(len(points), -1)[:, -1] > radius)
+        if sparse.size > len(points) // 8:  # Open3D's KNN normals of them all (6x faster a point than numpy's)
             pc2 = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
             pc2.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(knn=k))
             n[sparse] = np.asarray(pc2.normals)[sparse]
+        elif sparse.size:  # the same normals (PCA of the k nearest), for these points only
+            nb = points[tree.query(points[sparse], k=kk)[1].reshape(len(sparse), -1)]
+            d = nb - nb.mean(axis=1, keepdims=True)
+            n[sparse] = np.linalg.eigh(np.einsum("nki,nkj->nij", d, d))[1][:, :, 0]
         pc.normals = o3d.utility.Vector3dVector(n)
     else:
         pc.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(knn=k))

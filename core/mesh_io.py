@@ -142,9 +142,12 @@ def write_mesh(mesh: TriMesh, path) -> Path:
 
 def write_cloud(points: np.ndarray, path, normals: np.ndarray | None = None, **attributes) -> Path:
     """Write a point cloud (PLY or PCD) atomically, with normals and extra per-point attributes
-    (e.g. confidence, laser_id, frame) as PLY/PCD properties."""
+    (e.g. confidence, laser_id, frame) as PLY/PCD properties: positions and normals as doubles,
+    float attributes as float, the others as int. PLY by write_ply_cloud, PCD by Open3D."""
     import open3d as o3d
     path = Path(path)
+    if path.suffix.lower() == ".ply":
+        return write_ply_cloud(points, path, normals, **attributes)
     pc = o3d.t.geometry.PointCloud(o3d.core.Tensor(np.asarray(points, np.float64)))
     if normals is not None:
         pc.point.normals = o3d.core.Tensor(np.asarray(normals, np.float64))
@@ -155,6 +158,35 @@ def write_cloud(points: np.ndarray, path, normals: np.ndarray | None = None, **a
     tmp = _atomic_target(path)
     if not o3d.t.io.write_point_cloud(str(tmp), pc):
         raise OSError(f"could not write {path}")
+    os.replace(tmp, path)
+    return path
+
+
+def write_ply_cloud(points: np.ndarray, path, normals: np.ndarray | None = None, **attributes) -> Path:
+    """A binary little-endian PLY cloud, atomically: one record per point (x y z, nx ny nz, then the
+    attributes in the order given), the properties Open3D's writer writes, which its readers and
+    Blender's PLY importer read. Open3D's tensor writer goes property by property: 0.65 s for a
+    merged 280k-point cloud against 0.02 s here (`make bench`'s Suzanne, 2-core Xeon VM)."""
+    path = Path(path)
+    points = np.asarray(points, np.float64).reshape(-1, 3)
+    columns = [(c, "<f8", points[:, i]) for i, c in enumerate("xyz")]
+    if normals is not None:
+        normals = np.asarray(normals, np.float64).reshape(-1, 3)
+        columns += [(c, "<f8", normals[:, i]) for i, c in enumerate(("nx", "ny", "nz"))]
+    for name, values in attributes.items():
+        v = np.asarray(values).reshape(len(points))
+        columns.append((name, "<f4" if v.dtype.kind == "f" else "<i4", v))
+    record = np.empty(len(points), dtype=[(c, t) for c, t, _ in columns])
+    for c, _, v in columns:
+        record[c] = v
+    ply_type = {"<f8": "double", "<f4": "float", "<i4": "int"}
+    head = ("ply\nformat binary_little_endian 1.0\ncomment Created by Turntable Scanner\n"
+            f"element vertex {len(points)}\n" + "".join(f"property {ply_type[t]} {c}\n" for c, t, _ in columns)
+            + "end_header\n")
+    tmp = _atomic_target(path)
+    with open(tmp, "wb") as fh:
+        fh.write(head.encode("ascii"))
+        fh.write(record.tobytes())
     os.replace(tmp, path)
     return path
 

@@ -157,3 +157,27 @@ def test_across_stripes_follows_the_surface_between_two_stripes_and_stops_at_a_d
     step = np.c_[np.ones(11) - 0.3, 0.3 * np.ones(11), z]
     none, _ = across_stripes(np.concatenate([a, step]), frames, np.tile([1.0, 0, 0], (22, 1)), 0.05, 1.0)
     assert len(none) == 0
+
+
+def test_normals_where_the_radius_holds_too_few_points_are_the_k_nearest_pca_normals():
+    """oriented_normals: within `radius` for most points; for points with fewer than k neighbours
+    there, PCA of the k nearest, as Open3D's KNN normals, whether few points (numpy, those only) or
+    many (Open3D, all) need it."""
+    import open3d as o3d
+    from turntable_scanner.core.cloud import oriented_normals
+    rng = np.random.default_rng(1)
+    u, v = rng.random((2, 4000))
+    dense = np.c_[u, v, 0.05 * np.sin(3 * u) * np.cos(2 * v)]  # a wavy sheet, 4000 points
+    far = np.c_[rng.random((40, 2)) * 0.3 + 2.0, np.zeros(40)] + rng.normal(0, 0.01, (40, 3))  # a sparse patch
+    pts = np.concatenate([dense, far])
+    view = pts + np.array([0.0, 0.0, 5.0])
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+    pc.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(knn=16))
+    knn = np.asarray(pc.normals)
+    for radius, sparse in ((0.06, slice(4000, None)), (0.001, slice(None))):  # numpy branch, then Open3D's
+        n = oriented_normals(pts, view, k=16, radius=radius)
+        assert np.allclose(np.abs(np.einsum("ij,ij->i", n[sparse], knn[sparse])), 1.0, atol=1e-9)
+        assert (n[:, 2] > 0).all()  # towards the camera above
+    # the dense sheet's normals come from the radius (they differ from the 16 nearest ones')
+    n = oriented_normals(pts, view, k=16, radius=0.06)
+    assert not np.allclose(np.abs(np.einsum("ij,ij->i", n[:4000], knn[:4000])), 1.0, atol=1e-9)

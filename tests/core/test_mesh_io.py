@@ -63,3 +63,25 @@ def test_obj_is_written_byte_for_byte_as_open3d_writes_it(tmp_path, icosphere):
         (tmp_path / "parts").mkdir(exist_ok=True)  # the lines made elsewhere (by worker processes)
         made = write_obj(m, tmp_path / "parts" / f"{name}.obj", (obj_lines("v", m.vertices), obj_lines("f", m.faces)))
         assert made.read_bytes() == ref.read_bytes()
+
+
+def test_ply_cloud_has_every_attribute_as_open3d_reads_it(tmp_path):
+    """Our binary PLY cloud writer (Open3D's writes property by property, 30x slower): positions and
+    normals as doubles, float attributes as float, the rest as int, read back by both Open3D APIs."""
+    import open3d as o3d
+    from turntable_scanner.core.mesh_io import read_cloud, write_cloud
+    rng = np.random.default_rng(0)
+    pts, nrm = rng.normal(size=(500, 3)), rng.normal(size=(500, 3))
+    attrs = {"confidence": rng.random(500).astype(np.float32), "laser_id": rng.integers(0, 2, 500).astype(np.int16),
+             "frame": rng.integers(0, 400, 500), "pose": np.full(500, 2, np.int16)}
+    path = write_cloud(pts, tmp_path / "cloud.ply", nrm, **attrs)
+    assert path.read_bytes().startswith(b"ply\nformat binary_little_endian 1.0\n")
+    t = o3d.t.io.read_point_cloud(str(path)).point
+    assert np.array_equal(t.positions.numpy(), pts) and np.array_equal(t.normals.numpy(), nrm)
+    for name, v in attrs.items():
+        got = getattr(t, name).numpy().ravel()
+        assert got.dtype == (np.float32 if v.dtype.kind == "f" else np.int32) and np.array_equal(got, v), name
+    p, n = read_cloud(path)
+    assert np.array_equal(p, pts) and np.array_equal(n, nrm)
+    bare = write_cloud(pts, tmp_path / "bare.ply")
+    assert read_cloud(bare)[1] is None and np.array_equal(read_cloud(bare)[0], pts)
