@@ -144,6 +144,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--presets", nargs="+", default=["default", "report-2020"], help="presets to time")
     b.add_argument("--eval-size", type=int, nargs=2, default=[200_000, 100_000], metavar=("VERTICES", "FACES"),
                    help="evaluate timing: mesh vertices and ground-truth faces (default 200000 100000)")
+    b.add_argument("--rounds", type=int, default=None,
+                   help="time the presets in turn this many times; the medians are reported (default 3, --tiny 1)")
     b.add_argument("--eevee", action="store_true", help="also time Eevee per frame, setting by setting (minutes)")
     b.add_argument("--tiny", action="store_true",
                    help="a tiny workload (2 poses x 24 frames at 10 %%, evaluate 20k/10k) to check the bench works")
@@ -705,7 +707,8 @@ def _bench(args) -> int:
     elif eevee_json.exists():  # Eevee's timing from an earlier `bench --eevee` (it takes minutes)
         eevee = json.loads(eevee_json.read_text())
     bench = run_bench(load_trimesh(path, up or "+Z"), args.out, spec, presets=args.presets,
-                      eval_size=tuple(args.eval_size), progress_stream=sys.stderr, eevee=eevee)
+                      eval_size=tuple(args.eval_size), progress_stream=sys.stderr, eevee=eevee,
+                      rounds=args.rounds or (1 if args.tiny else 3))
     print(markdown(bench))
     print(f"Written {args.out / 'bench.json'}")
     return EXIT_OK

@@ -173,8 +173,12 @@ def summarise(name: str, child: dict) -> dict:
 
 
 def run_bench(mesh: TriMesh, out_dir, spec: dict, presets=("default", "report-2020"), eval_size=(200_000, 100_000),
-              progress_stream=None, eevee: dict | None = None) -> dict:
-    """The whole benchmark; writes out_dir/bench.json and returns it."""
+              progress_stream=None, eevee: dict | None = None, rounds: int = 1) -> dict:
+    """The whole benchmark; writes out_dir/bench.json and returns it. The presets are timed in turn,
+    `rounds` times: each preset's entry is its median round (`rounds_s`: every round's time), and the
+    ratio report-2020 / default the median of the rounds' ratios (`ratio_rounds`). On a shared VM
+    the same reconstruction takes 9-13 s from one minute to the next; a preset and the one timed
+    beside it see much the same machine, so the ratio of a round varies less than either time."""
     from .result_dir import machine_info
     from .presets import load_preset
     out_dir = Path(out_dir)
@@ -184,23 +188,29 @@ def run_bench(mesh: TriMesh, out_dir, spec: dict, presets=("default", "report-20
     say(f"bench: workload {winfo['poses']} poses x {winfo['frames']} frames at {winfo['image'][0]}x{winfo['image'][1]}"
         f" ({'reused' if winfo['reused'] else 'rendered'})")
     warm_page_cache(workload)
+    timed = {name: [] for name in presets}
+    for r in range(max(1, int(rounds))):
+        for name in presets:
+            say(f"bench: reconstructing with {name}{f' (round {r + 1} of {rounds})' if rounds > 1 else ''} ...")
+            timed[name].append(summarise(name, run_preset(workload, name, out_dir / name)))
+            say(f"bench: {name}: {timed[name][-1]['reconstruct_s']:.2f} s")
     results = []
-    for name in presets:
-        say(f"bench: reconstructing with {name} ...")
-        results.append(summarise(name, run_preset(workload, name, out_dir / name)))
-        say(f"bench: {name}: {results[-1]['reconstruct_s']:.2f} s")
+    for name, runs in timed.items():
+        middle = sorted(runs, key=lambda x: x["reconstruct_s"])[(len(runs) - 1) // 2]
+        results.append({**middle, "rounds_s": [x["reconstruct_s"] for x in runs]})
     say("bench: in-process frame cost ...")
     frame_cost = in_process_frame_cost(workload, load_preset(presets[0]))
     say("bench: evaluate timing ...")
     ev = evaluate_timing(*eval_size)
     by = {r["preset"]: r for r in results}
-    ratio = None
-    if "default" in by and "report-2020" in by and by["default"]["reconstruct_s"]:
-        ratio = round(by["report-2020"]["reconstruct_s"] / by["default"]["reconstruct_s"], 2)
+    ratio, ratios = None, None
+    if "default" in by and "report-2020" in by and all(by["default"]["rounds_s"]):
+        ratios = [round(a / b, 3) for a, b in zip(by["report-2020"]["rounds_s"], by["default"]["rounds_s"])]
+        ratio = round(float(np.median(ratios)), 2)
     bench_wait = user_wait(by.get("default"), eevee, winfo)
     bench = {"format": BENCH_FORMAT, "version": BENCH_VERSION, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
              "machine": {**machine_info(), "threads_used": os.cpu_count()}, "workload": winfo, "presets": results,
-             "ratio_report2020_over_default": ratio, "in_process_frame": frame_cost, "evaluate": ev,
+             "ratio_report2020_over_default": ratio, "ratio_rounds": ratios, "in_process_frame": frame_cost, "evaluate": ev,
              "eevee": eevee, "user_wait": bench_wait, "report_2020_published": REPORT_2020_PUBLISHED}
     write_json_atomic(out_dir / "bench.json", bench)
     (out_dir / "bench.md").write_text(markdown(bench))
@@ -245,7 +255,9 @@ def markdown(bench: dict) -> str:
                      + " | ".join(f"{r['stages_s'][s]:.2f}" for s in STAGES)
                      + f" | {r['peak_memory_mb']:.0f} | {_num(r['forward_pct'])} | {_num(r['backward_pct'])} |")
     f, e = bench["in_process_frame"], bench["evaluate"]
-    lines += ["", f"report-2020 / default: {bench['ratio_report2020_over_default']}x",
+    rounds = bench.get("ratio_rounds") or []
+    lines += ["", f"report-2020 / default: {bench['ratio_report2020_over_default']}x"
+              + (f" (median of {len(rounds)} rounds: {', '.join(f'{x:.2f}' for x in rounds)})" if len(rounds) > 1 else ""),
               f"In-process cost per frame (detect + triangulate, frame in memory): mean {f['mean_ms']} ms, "
               f"detection p95 {f['detect_p95_ms']} ms, over {f['frames']} frames",
               f"evaluate: {e['mesh_vertices']} vertices vs {e['truth_faces']} faces in {e['seconds']} s"]

@@ -23,8 +23,17 @@ def test_tiny_bench_writes_every_stage_and_reuses_its_workload(tmp_path):
     assert bench["in_process_frame"]["frames"] > 0 and bench["in_process_frame"]["mean_ms"] > 0
     assert bench["evaluate"]["truth_faces"] > 5000 and bench["evaluate"]["seconds"] > 0
     assert "| default |" in (out / "bench.md").read_text()
-    assert cli.run(["bench", "--tiny", "--out", str(out), "--presets", "default"]) == cli.EXIT_OK
-    assert json.loads((out / "bench.json").read_text())["workload"]["reused"] is True
+    assert bench["ratio_rounds"] == [round(bench["presets"][1]["reconstruct_s"] / bench["presets"][0]["reconstruct_s"], 3)]
+    # rounds: the presets in turn, each preset's median round and the median of the rounds' ratios
+    assert cli.run(["bench", "--tiny", "--out", str(out), "--rounds", "3"]) == cli.EXIT_OK
+    bench = json.loads((out / "bench.json").read_text())
+    assert bench["workload"]["reused"] is True
+    default, report = bench["presets"]
+    assert len(default["rounds_s"]) == len(report["rounds_s"]) == 3
+    assert default["reconstruct_s"] == sorted(default["rounds_s"])[1]
+    assert bench["ratio_rounds"] == [round(a / b, 3) for a, b in zip(report["rounds_s"], default["rounds_s"])]
+    assert bench["ratio_report2020_over_default"] == round(sorted(bench["ratio_rounds"])[1], 2)
+    assert "median of 3 rounds" in (out / "bench.md").read_text()
 
 
 @pytest.mark.render
