@@ -2,7 +2,8 @@
 """Issue 16 item 4, first measurements: each realistic-capture condition alone and all together,
 against the clean scan, with the analytic renderer and the default preset's reconstruction.
 
-    python tools/realistic_table.py --out out/realistic [--object suzanne] [--frames 200] [--resolution 50]
+    python tools/realistic_table.py --out out/realistic [--object suzanne] [--up +Z] [--poses auto]
+                                    [--frames 200] [--resolution 50] [--only clean all ...]
 
 Each condition is the default preset with `capture.engine` raycast, the frames and resolution
 given, and that condition's keys set as the `realistic` preset sets them ("all" is the realistic
@@ -86,12 +87,18 @@ def preset_file(out: Path, name: str, over, frames: int, resolution: int) -> Pat
     return path
 
 
+def _num(x) -> str:
+    return "-" if x is None else f"{x:.2f}"
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("out/realistic"))
     ap.add_argument("--object", default="suzanne")
     ap.add_argument("--frames", type=int, default=200)
     ap.add_argument("--resolution", type=int, default=50)
+    ap.add_argument("--up", default="+Z", help="the mesh's up axis, as `scan --up` (default +Z)")
+    ap.add_argument("--poses", default=None, metavar="SPEC", help="as `scan --poses` (default: one pose)")
     ap.add_argument("--only", nargs="+", choices=list(CONDITIONS), help="these conditions only")
     a = ap.parse_args(argv)
     a.out.mkdir(parents=True, exist_ok=True)
@@ -102,31 +109,34 @@ def main(argv=None) -> int:
         res = a.out / _slug(name)
         if not (res / "report.json").exists():
             t0 = time.perf_counter()
-            rc = cli.run(["scan", a.object, "--out", str(res), "--preset",
-                          str(preset_file(a.out, name, over, a.frames, a.resolution))])
+            rc = cli.run(["scan", a.object, "--out", str(res), "--up", a.up, "--preset",
+                          str(preset_file(a.out, name, over, a.frames, a.resolution))]
+                         + (["--poses", a.poses] if a.poses else []))
             print(f"{name}: exit {rc}, {time.perf_counter() - t0:.0f} s", file=sys.stderr)
         rep = json.loads((res / "report.json").read_text())
         acc = rep.get("accuracy") or {}
         rows[name] = {"forward_pct": acc.get("forward_pct"), "backward_pct": acc.get("backward_pct"),
                       "max_forward_pct_L": (acc.get("forward") or {}).get("max_pct_L"),
                       "fscore_0_5pct": acc.get("fscore_0_5pct"),
-                      "points": (rep.get("points") or {}).get("after_cluster_filter"),
+                      "backward_scannable_pct": acc.get("backward_scannable_pct"),
+                      "points": (rep.get("points") or {}).get("after_cluster_filter", (rep.get("points") or {}).get("merged")),
                       "keys": _label(over),
                       "laser_gap_median": (rep.get("laser_consistency") or {}).get("gap_median"),
                       "laser_warning": bool((rep.get("laser_consistency") or {}).get("warning")),
                       "L": read_mesh(res / "truth.ply").longest_axis}
     (a.out / "realistic.json").write_text(json.dumps(rows, indent=1))
     clean = rows.get("clean")
-    lines = ["| condition | preset keys | forward % | backward % | max forward % of L | F-score 0.5 % | points | "
-             "two lasers' gap, % of L |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = ["| condition | preset keys | forward % | backward % | backward on scannable % | max forward % of L | "
+             "F-score 0.5 % | points | two lasers' gap, % of L |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for name, r in rows.items():
         keys = r["keys"]
         d = (lambda k: f" ({r[k] - clean[k]:+.2f})" if clean and name != "clean" and r[k] is not None else "")
         gap = "-" if r["laser_gap_median"] is None else \
             f"{100 * r['laser_gap_median'] / r['L']:.3f}{' (warned)' if r['laser_warning'] else ''}"
         lines.append(f"| {name} | {keys} | {r['forward_pct']:.2f}{d('forward_pct')} | "
-                     f"{r['backward_pct']:.2f}{d('backward_pct')} | {r['max_forward_pct_L']:.3f} | "
+                     f"{r['backward_pct']:.2f}{d('backward_pct')} | {_num(r['backward_scannable_pct'])} | "
+                     f"{r['max_forward_pct_L']:.3f} | "
                      f"{r['fscore_0_5pct']:.2f} | {r['points']} | {gap} |")
     (a.out / "realistic.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
