@@ -144,10 +144,10 @@ def write_cloud(points: np.ndarray, path, normals: np.ndarray | None = None, **a
     """Write a point cloud (PLY or PCD) atomically, with normals and extra per-point attributes
     (e.g. confidence, laser_id, frame) as PLY/PCD properties: positions and normals as doubles,
     float attributes as float, the others as int. PLY by write_ply_cloud, PCD by Open3D."""
-    import open3d as o3d
     path = Path(path)
     if path.suffix.lower() == ".ply":
         return write_ply_cloud(points, path, normals, **attributes)
+    import open3d as o3d
     pc = o3d.t.geometry.PointCloud(o3d.core.Tensor(np.asarray(points, np.float64)))
     if normals is not None:
         pc.point.normals = o3d.core.Tensor(np.asarray(normals, np.float64))

@@ -28,6 +28,7 @@ except ImportError:
     pass
 
 from turntable_scanner.addon import cli
+from turntable_scanner.core.bench import _num  # "-" for a missing number, else 2 decimals
 from turntable_scanner.core.mesh_io import read_mesh
 from turntable_scanner.core.presets import load_preset
 
@@ -87,10 +88,6 @@ def preset_file(out: Path, name: str, over, frames: int, resolution: int) -> Pat
     return path
 
 
-def _num(x) -> str:
-    return "-" if x is None else f"{x:.2f}"
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("out/realistic"))
@@ -114,12 +111,12 @@ def main(argv=None) -> int:
                          + (["--poses", a.poses] if a.poses else []))
             print(f"{name}: exit {rc}, {time.perf_counter() - t0:.0f} s", file=sys.stderr)
         rep = json.loads((res / "report.json").read_text())
-        acc = rep.get("accuracy") or {}
+        acc, points = rep.get("accuracy") or {}, rep.get("points") or {}
         rows[name] = {"forward_pct": acc.get("forward_pct"), "backward_pct": acc.get("backward_pct"),
                       "max_forward_pct_L": (acc.get("forward") or {}).get("max_pct_L"),
                       "fscore_0_5pct": acc.get("fscore_0_5pct"),
                       "backward_scannable_pct": acc.get("backward_scannable_pct"),
-                      "points": (rep.get("points") or {}).get("after_cluster_filter", (rep.get("points") or {}).get("merged")),
+                      "points": points.get("after_cluster_filter", points.get("merged")),  # one pose, or merged
                       "keys": _label(over),
                       "laser_gap_median": (rep.get("laser_consistency") or {}).get("gap_median"),
                       "laser_warning": bool((rep.get("laser_consistency") or {}).get("warning")),
