@@ -57,6 +57,14 @@ DIP_FRACTION = 0.5
 # off the truth at the median against 0.007 % for the other whole runs), so it is flagged cut
 FRINGE_FRACTION = 0.5
 FRINGE_REACH_PX = 1.0
+# a stripe's last row (where an edge or a shadow ends it along its length) is cut when its peak is
+# under this fraction of the peak of the row it continues: lit over part of its height, it is dimmer
+# (the analytic bird bath's end rows, 400 frames at 960x540: those at 0.9-1.1 of the row beside lie
+# 0.011-0.027 % of L off the truth at the median and 0.16-0.22 at the 99th percentile, as the
+# stripe's inner rows do; those under 0.5 of it 0.02-0.05 and 0.63-0.83); one as bright is lit over
+# its whole height, and its centre is the stripe's (the micro-shadowed underside of the bird bath's
+# foot is dots of such rows)
+END_ROW_FRACTION = 0.75
 
 
 @dataclass(frozen=True)
@@ -229,11 +237,14 @@ def subpixel_runs(idx: np.ndarray, val: np.ndarray, shape: tuple[int, int], thre
         keep &= ~cut
     rows, u, peak, width, cut = row[starts][keep], centre[keep], peak[keep], width[keep], cut[keep]
     if rows.size and min_support > 0 and h > 1:
-        support = _continuity(rows, u, width, w, max_jump)
+        support, beside = _continuity(rows, u, width, w, max_jump, peak)
         # a stripe's last row where it ends in the image (an edge or a shadow cuts it along its
-        # length): the row is lit over part of its height only, so its centre is off (the bust's
-        # side pose: 95th percentile 0.28-0.35 % of L off the truth against 0.06-0.09 % inside)
-        cut = cut | ((support < 2) & (rows > 0) & (rows < h - 1))  # not where the image cuts it
+        # length), lit over part of its height only: its centre is off (the bust's side pose: 95th
+        # percentile 0.28-0.35 % of L off the truth against 0.06-0.09 % inside), and it is dimmer
+        # than the row it continues (END_ROW_FRACTION); one as bright is lit whole (not where the
+        # image cuts it)
+        end = (support < 2) & (rows > 0) & (rows < h - 1) & (peak < END_ROW_FRACTION * beside)
+        cut = cut | end
         rows_keep = support >= min_support
         rows, u, peak, cut = rows[rows_keep], u[rows_keep], peak[rows_keep], cut[rows_keep]
     confidence = np.clip((peak - threshold) / max(threshold, 1e-6), 0.0, 1.0)
@@ -294,17 +305,19 @@ def _split_at_dips(idx: np.ndarray, val: np.ndarray, w: int):
     return idx[~dip], val[~dip], idx[dip]
 
 
-def _continuity(rows, u, width, w, max_jump):
+def _continuity(rows, u, width, w, max_jump, peak):
     """Per run, how many of the two adjacent rows (0, 1 or 2) hold a run whose pixels come within
     max_jump px of its own: centres at most max_jump + (width_a - 1)/2 + (width_b - 1)/2 apart
     (rows sorted, then u). A stripe running steeply across the image (inside a vase's neck seen
     through its opening) moves by about a run's width from row to row; an isolated speck has no run
-    near it (0); a stripe's last row has one (1)."""
+    near it (0); a stripe's last row has one (1). Returns (support, beside): beside is the
+    brightest `peak` among those neighbours (0 where none)."""
     half = 0.5 * (np.asarray(width, float) - 1)
     reach = max_jump + half + half.max()  # the farthest any neighbour can be
     stride = w + 4 * reach.max() + 8  # one row's keys never reach the next row's
     keys = rows * stride + u
     support = np.zeros(rows.size, int)
+    beside = np.zeros(rows.size)
     for dr in (-1, 1):
         lo = np.searchsorted(keys, (rows + dr) * stride + u - reach, side="left")
         hi = np.searchsorted(keys, (rows + dr) * stride + u + reach, side="right")
@@ -315,7 +328,8 @@ def _continuity(rows, u, width, w, max_jump):
         other = np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n) + np.repeat(lo, n)
         near = np.abs(u[who] - u[other]) <= max_jump + half[who] + half[other]
         support += np.bincount(who[near], minlength=rows.size) > 0
-    return support
+        np.maximum.at(beside, who[near], np.asarray(peak, float)[other[near]])
+    return support, beside
 
 
 def detect_report2020(intensity: np.ndarray, threshold: float = 140.0, window: int = 5,

@@ -212,9 +212,29 @@ def test_cut_flank_drop_drops_cut_runs_rising_from_low_and_keeps_the_others_flag
         found = detect_frame(RawFrame(img, 1.0), {"detector": "subpixel", "threshold": 0.05, "min_width": 2,
                                                    "cut_flank_drop": drop})
         assert set(found.rows) == rows
-        # and the whole profile's first row, where its stripe starts in the image (its last is the
-        # image's last row, where the image cuts it)
-        assert np.array_equal(found.cut_flags(), found.rows <= 20)
+        # the whole profile's first row, where its stripe starts in the image, is as bright as the
+        # row it continues: lit over its whole height, not cut (test_end_row_cut_when_dimmer...)
+        assert np.array_equal(found.cut_flags(), found.rows < 20)
+
+
+def test_end_row_is_cut_when_dimmer_than_the_row_it_continues():
+    """A stripe that an edge or a shadow ends along its length leaves a last row lit over part of
+    its height: dimmer than the row it continues, and its centre may be off, so it is flagged cut.
+    A last row as bright as the one beside it is lit over its whole height (a dot of two rows on a
+    micro-shadowed surface): its centre is the stripe's, not flagged. Where the image cuts the
+    stripe (its first and last rows), nothing is flagged."""
+    x = np.arange(120, dtype=float)
+    profile = 0.8 * np.exp(-0.5 * ((x - 30.3) / 1.0) ** 2)
+    img = np.zeros((40, 120, 3), np.float32)
+    img[5:15, :, 0] = profile  # ends at rows 5 and 14 at full brightness
+    img[20:30, :, 0] = np.roll(profile, 40)
+    img[19, :, 0] = 0.4 * np.roll(profile, 40)  # lit over half its height: half as bright
+    img[29, :, 0] = 0.7 * np.roll(profile, 40)  # 0.7 of the row beside: under END_ROW_FRACTION 0.75
+    img[35:40, :, 0] = np.roll(profile, 80)  # its last row is the image's
+    found = detect_subpixel(stripe_intensity(img), threshold=0.08, min_width=2)
+    assert set(found.rows) == set(range(5, 15)) | set(range(19, 30)) | set(range(35, 40))
+    assert set(found.rows[found.cut_flags()]) == {19, 29}
+    assert np.abs(found.u[found.rows < 15] - 30.8).max() < 0.05
 
 
 def test_two_stripes_in_one_run_are_split_and_flagged_not_averaged():
