@@ -17,7 +17,8 @@ Two detectors, chosen by name in a preset (`reconstruct.detector`):
   median, up to 0.93 %; flagged runs that start higher are off by 0.03-0.08 % at the median).
   Also cut: the two sides of a run split at a deep dip (DIP_FRACTION: two stripes side by side, an
   edge's and the surface's behind it), a flank that stops one pixel short of another stripe, and a
-  stripe's last row where it ends inside the image (lit over part of its height), and, told from
+  stripe's last row where it ends inside the image dimmer than the row it continues (lit over part
+  of its height: END_ROW_FRACTION), and, told from
   two consecutive frames (fringe_runs, applied by core.cloud_builder), a run lit by the sheet's
   fringe: dimmer by half than the stripe in the same place a frame before or after.
 - `report2020`: the 2020 report exactly: 8-bit intensity max(R - 0.5 G - 0.5 B, 0), horizontal
