@@ -242,9 +242,10 @@ def subpixel_runs(idx: np.ndarray, val: np.ndarray, shape: tuple[int, int], thre
         # a stripe's last row where it ends in the image (an edge or a shadow cuts it along its
         # length), lit over part of its height only: its centre is off (the bust's side pose: 95th
         # percentile 0.28-0.35 % of L off the truth against 0.06-0.09 % inside), and it is dimmer
-        # than the row it continues (END_ROW_FRACTION); one as bright is lit whole (not where the
+        # than the row it continues (END_ROW_FRACTION); one as bright is lit whole; a run with no
+        # row beside it (kept with min_support 0) has nothing to be compared with (not where the
         # image cuts it)
-        end = (support < 2) & (rows > 0) & (rows < h - 1) & (peak < END_ROW_FRACTION * beside)
+        end = (support < 2) & (rows > 0) & (rows < h - 1) & ((support == 0) | (peak < END_ROW_FRACTION * beside))
         cut = cut | end
         rows_keep = support >= min_support
         rows, u, peak, cut = rows[rows_keep], u[rows_keep], peak[rows_keep], cut[rows_keep]
