@@ -330,7 +330,7 @@ def _continuity(rows, u, width, w, max_jump, peak):
         other = np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n) + np.repeat(lo, n)
         near = np.abs(u[who] - u[other]) <= max_jump + half[who] + half[other]
         support += np.bincount(who[near], minlength=rows.size) > 0
-        np.maximum.at(beside, who[near], np.asarray(peak, float)[other[near]])
+        np.maximum.at(beside, who[near], peak[other[near]])
     return support, beside
 
 

@@ -9,9 +9,9 @@ or `scan --no-reconstruct` writes them), RESULT_DIR its reconstruction (report.j
 The truth's vertices under `--below` (height in the first pose's frame, the truth's units) are
 unwrapped about the vertical through their centre (angle against radius): scannable ones the mesh
 measures in grey, missed ones (backward distance over 2 % of L) in red; then, for every later pose,
-its raw points there (the frames read again, the preset's density and cluster filters applied as
-the clean-up applies them, core.cleanup), coloured by what the filters did, with their median
-distance to the truth.
+its raw points there (the frames read again and cleaned by core.cleanup with the result's
+settings), coloured by what the filters did (the density filter, with the statistical one where a
+preset sets it; then the cluster filter), with their median distance to the truth.
 """
 
 import argparse
@@ -20,9 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from turntable_scanner.core import cloud as cm
 from turntable_scanner.core import multipose as mp
-from turntable_scanner.core.cleanup import sampling_distances
+from turntable_scanner.core.cleanup import clean_cloud, filter_raw
 from turntable_scanner.core.evaluate import distances, point_to_mesh
 from turntable_scanner.core.mesh_io import read_mesh
 from turntable_scanner.core.scan_format import find_scans, load_scan
@@ -30,6 +29,13 @@ from turntable_scanner.core.scannable import scannable
 from turntable_scanner.core.validate import check_frames
 
 MISSED_PCT_L = 2.0  # as evaluate's backward coverage
+
+
+def kept_of(raw, part) -> np.ndarray:
+    """Per point of `raw`, whether the cloud `part` (a subset of it: a clean-up's output) holds it."""
+    def key(points):
+        return np.ascontiguousarray(points, np.float64).view(np.dtype((np.void, 24))).ravel()
+    return np.isin(key(raw.points), key(part.points))
 
 
 def main() -> None:
@@ -69,18 +75,10 @@ def main() -> None:
         _, raw = mp._read_pose(d, scan, settings, check_frames(scan))
         to_truth = np.linalg.inv(np.asarray(scan.truth["pose"], float))
         x = raw.points @ to_truth[:3, :3].T + to_truth[:3, 3]
-        spacing = cm.mean_spacing(raw.points)
-        scale, link = sampling_distances(raw, scan, int(settings.get("image_skip", 1)), spacing)
-        along = np.maximum(cm.stripe_neighbours(raw.points, raw.frame)[1], spacing)
-        along[~np.isfinite(along)] = spacing
-        dense = cm.density_outliers(raw.points, k=int(settings.get("outlier_k", 8)),
-                                    std_ratio=float(settings.get("outlier_std", 3.0)),
-                                    scale=along if settings.get("outlier_relative") else None)
-        part = raw.subset(dense)
-        big = cm.small_clusters(part.points, radius=link, min_fraction=float(settings.get("cluster_min_fraction", 0.0)),
-                                frames=part.frame, min_frames=int(settings.get("cluster_min_frames", 0)))
-        kept = np.zeros(len(raw), bool)
-        kept[np.flatnonzero(dense)[big]] = True
+        # the clean-up itself, then the same without its cluster filter: which raw points each kept
+        cleaned, _, scale, link = filter_raw(raw, scan, settings, int(settings.get("image_skip", 1)))
+        dense = kept_of(raw, clean_cloud(raw, {**settings, "cluster_min_fraction": 0.0}, scale, link)[0])
+        kept = kept_of(raw, cleaned)
         here = x[:, 2] < a.below
         err = point_to_mesh(x[here], truth) / L * 100
         fate = np.where(~dense[here], 1, np.where(~kept[here], 2, 0))
