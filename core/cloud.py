@@ -18,7 +18,7 @@ def density_outliers(points: np.ndarray, k: int = 8, std_ratio: float = 3.0,
     """
     if len(points) <= k:
         return np.ones(len(points), bool)
-    dist, _ = cKDTree(points).query(points, k=k + 1)
+    dist, _ = cKDTree(points).query(points, k=k + 1, workers=-1)
     d = dist[:, 1:].mean(axis=1)
     if scale is not None:
         d = d / np.maximum(np.asarray(scale, float), 1e-300)
@@ -107,14 +107,14 @@ def oriented_normals(points: np.ndarray, viewpoints: np.ndarray, k: int = 16,
         # fewer than k points (itself included) within the radius: its k-th nearest lies beyond it
         tree = cKDTree(points)
         kk = min(k, len(points))
-        kth = tree.query(points, k=kk, distance_upper_bound=radius)[0]  # inf: none that near
+        kth = tree.query(points, k=kk, distance_upper_bound=radius, workers=-1)[0]  # inf: none that near
         sparse = np.flatnonzero(kth.reshape(len(points), -1)[:, -1] > radius)
         if sparse.size > len(points) // 8:  # Open3D's KNN normals of them all (6x faster a point than numpy's)
             pc2 = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
             pc2.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(knn=k))
             n[sparse] = np.asarray(pc2.normals)[sparse]
         elif sparse.size:  # the same normals (PCA of the k nearest), for these points only
-            nb = points[tree.query(points[sparse], k=kk)[1].reshape(len(sparse), -1)]
+            nb = points[tree.query(points[sparse], k=kk, workers=-1)[1].reshape(len(sparse), -1)]
             d = nb - nb.mean(axis=1, keepdims=True)
             n[sparse] = np.linalg.eigh(np.einsum("nki,nkj->nij", d, d))[1][:, :, 0]
         pc.normals = o3d.utility.Vector3dVector(n)
@@ -147,7 +147,7 @@ def stripe_neighbours(points: np.ndarray, groups: np.ndarray) -> tuple[np.ndarra
     g = np.unique(np.asarray(groups), return_inverse=True)[1].ravel()
     apart = 4.0 * float(np.ptp(points, axis=0).max()) + 1.0
     key = np.column_stack([points, g * apart])
-    dist, idx = cKDTree(key).query(key, k=2)
+    dist, idx = cKDTree(key).query(key, k=2, workers=-1)
     alone = dist[:, 1] >= apart
     return np.where(alone, -1, idx[:, 1]), np.where(alone, np.inf, dist[:, 1])
 

@@ -77,8 +77,12 @@ def front_view(verts, faces, d, vmax, size: int = 420) -> np.ndarray:
     col = np.clip(np.round((pts[:, 0] - lo[0]) * scale).astype(int), 0, w - 1)
     row = np.clip(np.round((hi[1] - pts[:, 2]) * scale).astype(int), 0, h - 1)
     pix = row * w + col
-    order = np.lexsort((pts[:, 1], pix))  # per pixel, the nearest (smallest y) first
-    first = order[np.unique(pix[order], return_index=True)[1]]
+    # per pixel, the nearest sample (smallest y; of equals, the first): a z-buffer, then the samples
+    # that hold it (a sort of the samples, about 2 million on a 200k-face mesh, took 4x as long)
+    zbuf = np.full(h * w, np.inf)
+    np.minimum.at(zbuf, pix, pts[:, 1])
+    front = np.flatnonzero(pts[:, 1] == zbuf[pix])
+    first = front[np.unique(pix[front], return_index=True)[1]]
     img = np.full((h * w, 3), 255, np.uint8)
     img[pix[first]] = np.round(255 * _colours(val[first] / vmax)).astype(np.uint8)
     return img.reshape(h, w, 3)
