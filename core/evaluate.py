@@ -13,6 +13,13 @@ from .mesh_io import TriMesh
 ACCURACY_FRACTION = 0.02  # 2 % of the longest axis L (the 2020 report's accuracy threshold)
 FAIL_FRACTION = 0.05  # the report fails a mesh with any forward distance above 5 % of L
 FSCORE_FRACTIONS = (0.005, 0.01)
+# A connected part of the ground truth holding less of its area than this is a fragment, not part of
+# the object: scanned meshes carry floating scan debris (the shared bird bath: 27 fragments of 3-41
+# vertices, together 0.27 % of its area and 1.25 % of its vertices, the largest 0.083 % of the area,
+# up to 10.6 % of L from the object), which a scanner's clean-up removes as outliers by design.
+# Completeness on the scannable surface is counted on the object's parts; the fragments are reported
+# apart (accuracy.truth_fragments), and the plain backward accuracy still counts every vertex.
+OBJECT_PART_AREA_FRACTION = 0.01
 
 
 def point_to_mesh(points: np.ndarray, mesh: TriMesh) -> np.ndarray:
@@ -60,6 +67,39 @@ def _stats(d: np.ndarray, L: float) -> dict:
     return {**vals, **{f"{k}_pct_L": 100.0 * v / L for k, v in vals.items()}}
 
 
+def object_parts(mesh: TriMesh) -> tuple[np.ndarray, dict | None]:
+    """(bool per vertex: on a part of the object, the fragments' summary or None). Parts are the
+    mesh's connected components (faces sharing a vertex); those holding less than
+    OBJECT_PART_AREA_FRACTION of the area are fragments. Vertices used by no face are not on the
+    object. The summary: fragments, vertices, area_pct, largest_area_pct, largest_extent_pct_L,
+    farthest_pct_L (a fragment vertex's distance from the object's parts, the farthest)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    n, f = len(mesh.vertices), np.asarray(mesh.faces, np.int64)
+    on = np.zeros(n, bool)
+    if len(f) == 0:
+        return on, None
+    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]]])
+    count, label = connected_components(coo_matrix((np.ones(len(e), bool), (e[:, 0], e[:, 1])), shape=(n, n)),
+                                        directed=False)
+    tri = mesh.vertices[f]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    share = np.bincount(label[f[:, 0]], area, minlength=count) / max(float(area.sum()), 1e-300)
+    used = np.zeros(n, bool)
+    used[f.ravel()] = True
+    on = used & (share[label] >= OBJECT_PART_AREA_FRACTION)
+    small = np.flatnonzero((share < OBJECT_PART_AREA_FRACTION) & (np.bincount(label[used], minlength=count) > 0))
+    if not small.size or not on.any():
+        return (on if on.any() else used), None
+    from scipy.spatial import cKDTree
+    frag = used & ~on
+    L = mesh.longest_axis
+    extent = max(float(np.ptp(mesh.vertices[label == c], axis=0).max()) for c in small)
+    return on, {"fragments": int(small.size), "vertices": int(frag.sum()), "area_pct": float(100.0 * share[small].sum()),
+                "largest_area_pct": float(100.0 * share[small].max()), "largest_extent_pct_L": 100.0 * extent / L,
+                "farthest_pct_L": 100.0 * float(cKDTree(mesh.vertices[on]).query(mesh.vertices[frag])[0].max()) / L}
+
+
 def distances(truth: TriMesh, recon: TriMesh) -> tuple[np.ndarray, np.ndarray]:
     """(forward, backward): each reconstructed vertex's distance to the truth surface, each truth
     vertex's to the reconstruction (inf when it has no faces)."""
@@ -76,7 +116,9 @@ def evaluate(truth: TriMesh, recon: TriMesh, scannable: np.ndarray | None = None
     reconstructed surface. `forward_faces_pct` measures forward on `face_samples` points spread
     over the reconstruction's faces too (a mesh whose vertices sit on the truth can still have
     faces that cut across a concavity). `scannable` (bool per truth vertex) adds backward on the
-    scannable surface only. `dist`: `distances(truth, recon)` when the caller has them already.
+    scannable surface only, counted on the object's parts (object_parts: the truth's floating
+    fragments are reported apart, in `truth_fragments`). `dist`: `distances(truth, recon)` when the
+    caller has them already.
     """
     L = truth.longest_axis
     tol = ACCURACY_FRACTION * L
@@ -108,8 +150,15 @@ def evaluate(truth: TriMesh, recon: TriMesh, scannable: np.ndarray | None = None
         out[f"recall_{key}pct"] = r
         out[f"fscore_{key}pct"] = 2 * p * r / (p + r) if p + r > 0 else 0.0
     if scannable is not None and scannable.any():
-        out["backward_scannable_pct"] = pct(bwd[scannable], tol)
+        part, fragments = object_parts(truth)
+        counted = scannable & part if (scannable & part).any() else scannable
+        out["backward_scannable_pct"] = pct(bwd[counted], tol)
         out["scannable_fraction_pct"] = float(100.0 * scannable.mean())
         for f in FSCORE_FRACTIONS:
-            out[f"recall_scannable_{100 * f:g}pct".replace(".", "_")] = pct(bwd[scannable], f * L)
+            out[f"recall_scannable_{100 * f:g}pct".replace(".", "_")] = pct(bwd[counted], f * L)
+        if fragments is not None:  # the truth's floating fragments: apart, and the figure with them
+            seen = scannable & ~part
+            out["truth_fragments"] = {**fragments, "scannable_vertices": int(seen.sum()),
+                                      "backward_scannable_pct": pct(bwd[seen], tol) if seen.any() else None,
+                                      "backward_scannable_with_fragments_pct": pct(bwd[scannable], tol)}
     return out

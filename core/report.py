@@ -164,6 +164,13 @@ def render_html(report: dict, figures: list[tuple[str, str]]) -> str:
             rows += [("scannable surface (% of the truth seen by camera and laser in some frame)",
                       _fmt(acc["scannable_fraction_pct"])),
                      ("backward accuracy on the scannable surface %", _fmt(acc["backward_scannable_pct"]))]
+        frag = acc.get("truth_fragments")
+        if frag:  # the truth's floating fragments (evaluate.object_parts), counted apart
+            rows += [(f"the truth's floating fragments: {frag['fragments']} ({frag['vertices']} vertices, "
+                      f"{frag['area_pct']:.2g} % of the area), not counted above; measured %",
+                      _fmt(frag["backward_scannable_pct"])),
+                     ("backward accuracy on the scannable surface with the fragments %",
+                      _fmt(frag["backward_scannable_with_fragments_pct"]))]
         rows += [(k, _fmt(v)) for k, v in acc.items() if k.startswith(("precision", "recall", "fscore", "chamfer"))]
         parts.append(_table(rows))
     reg = report.get("registration")

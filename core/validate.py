@@ -156,6 +156,7 @@ def infer_units(longest_axis: float, path, units: str = "auto") -> tuple[str, st
 def inspect_mesh(mesh, path, units: str = "auto", max_faces: int = MAX_FACES):
     """Check a loaded mesh (already turned to +Z up); return it re-centred on the turntable (in double
     precision, before Blender's single-precision vertices) and what was found."""
+    from .evaluate import object_parts
     from .mesh_io import TriMesh
     from .rig_geometry import place_on_turntable
     v, f = mesh.vertices, mesh.faces
@@ -192,6 +193,13 @@ def inspect_mesh(mesh, path, units: str = "auto", max_faces: int = MAX_FACES):
     if boundary:
         check.warnings.append(f"{name}: open mesh ({boundary} boundary edges): scanned as a surface; backward "
                               "accuracy counts the vertices around the holes too")
+    fragments = object_parts(TriMesh(v, f))[1]
+    if fragments:
+        check.warnings.append(
+            f"{name}: {fragments['fragments']} floating fragments ({fragments['vertices']} vertices, "
+            f"{fragments['area_pct']:.2g} % of the area, up to {fragments['farthest_pct_L']:.3g} % of L from the rest): "
+            "scan debris? Scanned as they are; backward accuracy on the scannable surface counts the object's "
+            "parts (accuracy.truth_fragments reports the fragments apart)")
     if used.size < len(v):  # unreferenced vertices would shift the placement and the bounding box
         remap = np.full(len(v), -1, np.int64)
         remap[used] = np.arange(used.size)

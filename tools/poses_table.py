@@ -23,6 +23,16 @@ def pose_label(scan: dict, pose: dict) -> str:
     return f"{label} ({status})"
 
 
+def scannable_cell(acc: dict) -> str:
+    """Backward on the scannable surface (the object's parts), and with the truth's floating
+    fragments counted too where it has some (evaluate.object_parts)."""
+    cell = f"{acc.get('backward_scannable_pct', float('nan')):.2f}"
+    frag = acc.get("truth_fragments")
+    if frag:
+        cell += f" ({frag['backward_scannable_with_fragments_pct']:.2f} with its {frag['fragments']} fragments)"
+    return cell
+
+
 def row(report: dict, exit_code: str = "-") -> list:
     acc, reg = report["accuracy"], report.get("registration") or {"poses": []}
     later = [p for p in reg["poses"] if p["status"] != "reference"]
@@ -30,7 +40,7 @@ def row(report: dict, exit_code: str = "-") -> list:
     worst = lambda k: max((p.get(k, float("nan")) for p in later), default=0.0)  # noqa: E731
     return [report["object"], labels, f"{acc['forward_pct']:.2f}", f"{acc['forward']['max_pct_L']:.3f}",
             f"{acc['backward_pct']:.2f}", f"{acc.get('scannable_fraction_pct', float('nan')):.2f}",
-            f"{acc.get('backward_scannable_pct', float('nan')):.2f}", f"{worst('rotation_error_deg'):.3f}",
+            scannable_cell(acc), f"{worst('rotation_error_deg'):.3f}",
             f"{worst('translation_error_pct_L'):.4f}", exit_code, f"{report['timings_s']['reconstruct_total']:.1f}"]
 
 

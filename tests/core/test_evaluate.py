@@ -60,3 +60,51 @@ def test_face_samples_catch_faces_that_cut_across_a_concavity():
     assert res["forward_pct"] == 100.0
     assert res["forward_faces_pct"] < 90.0
 
+
+
+def _with_fragments(body: TriMesh, centres, size: float) -> TriMesh:
+    """body and, at each centre, a floating fragment: one small triangle (scan debris)."""
+    v, f = [body.vertices], [body.faces]
+    n = len(body.vertices)
+    for c in centres:
+        v.append(np.asarray(c, float) + size * np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], float))
+        f.append(np.array([[n, n + 1, n + 2]]))
+        n += 3
+    return TriMesh(np.concatenate(v), np.concatenate(f))
+
+
+def test_completeness_on_the_scannable_surface_counts_the_object_not_its_floating_fragments(icosphere):
+    """Scan debris in a ground truth (tiny triangles floating beside the object) is not the object: a
+    reconstruction of the object alone is complete on its scannable surface, and the fragments are
+    reported apart with the figure that counts them; the plain backward still counts every vertex."""
+    from turntable_scanner.core.evaluate import object_parts
+    L = icosphere.longest_axis
+    centres = [[0.2, 0.0, 0.0], [0.0, 0.2, 0.05], [-0.18, 0.0, 0.1]]  # 0.08-0.1 off the sphere (r 0.1)
+    truth = _with_fragments(icosphere, centres, 0.01 * L)
+    part, info = object_parts(truth)
+    assert part.sum() == len(icosphere.vertices) and not part[len(icosphere.vertices):].any()
+    assert info["fragments"] == 3 and info["vertices"] == 9 and info["area_pct"] < 0.01
+    assert info["farthest_pct_L"] > 20  # of the truth's L, fragments included
+    res = evaluate(truth, icosphere, scannable=np.ones(len(truth.vertices), bool))
+    assert res["backward_scannable_pct"] == 100.0
+    assert res["backward_pct"] < 100.0  # every vertex still counts here
+    frag = res["truth_fragments"]
+    assert frag["scannable_vertices"] == 9 and frag["backward_scannable_pct"] == 0.0
+    assert frag["backward_scannable_with_fragments_pct"] == pytest.approx(100.0 * len(icosphere.vertices) / len(truth.vertices))
+    # a reconstruction that misses part of the object is still incomplete there
+    v, f = icosphere.vertices, icosphere.faces
+    half = TriMesh(v, f[(v[f][:, :, 2] > 0).all(axis=1)])
+    assert evaluate(truth, half, scannable=np.ones(len(truth.vertices), bool))["backward_scannable_pct"] < 70
+
+
+def test_two_large_parts_are_both_the_object(icosphere):
+    """An object made of separate parts (a body and a lid, each a sizeable share of the area) has no
+    fragments: both parts count."""
+    from turntable_scanner.core.evaluate import object_parts
+    n = len(icosphere.vertices)
+    lid = TriMesh(0.5 * icosphere.vertices + [0.0, 0.0, 0.2], icosphere.faces + n)
+    truth = TriMesh(np.concatenate([icosphere.vertices, lid.vertices]), np.concatenate([icosphere.faces, lid.faces]))
+    part, info = object_parts(truth)
+    assert part.all() and info is None
+    res = evaluate(truth, icosphere, scannable=np.ones(len(truth.vertices), bool))
+    assert "truth_fragments" not in res and res["backward_scannable_pct"] == pytest.approx(50.0, abs=1)

@@ -16,6 +16,11 @@ def test_no_ground_truth_sentence_only_without_accuracy():
                                                       for w in ("forward", "backward")}}
     assert "No ground truth given" not in render_html(_report(acc), [])
     assert "No ground truth given" in render_html(_report(None), [])
+    frag = {"fragments": 27, "vertices": 234, "area_pct": 0.27, "backward_scannable_pct": 33.5,
+            "backward_scannable_with_fragments_pct": 99.08}
+    page = render_html(_report({**acc, "scannable_fraction_pct": 98.9, "backward_scannable_pct": 99.89,
+                                "truth_fragments": frag}), [])
+    assert "floating fragments: 27 (234 vertices" in page and "99.08" in page and "99.89" in page
 
 
 def test_front_view_shows_the_nearest_face_in_its_colour_on_white():

@@ -33,6 +33,19 @@ def test_edge_counts_and_mesh_warnings(tmp_path, icosphere):
     lo = placed.vertices.min(axis=0)
     hi = placed.vertices.max(axis=0)
     assert abs(lo[2]) < 1e-12 and np.allclose((lo + hi)[:2] / 2, 0)
+    assert not any("fragments" in w for w in check.warnings)
+
+
+def test_floating_fragments_are_named_in_the_mesh_warnings(icosphere):
+    """Scan debris (a tiny triangle floating beside the object) is scanned as it is, and the warning
+    says how the accuracy treats it."""
+    n = len(icosphere.vertices)
+    speck = np.array([[0.2, 0.0, 0.0], [0.202, 0.0, 0.0], [0.2, 0.002, 0.0]])
+    mesh = TriMesh(np.concatenate([icosphere.vertices, speck]), np.concatenate([icosphere.faces, [[n, n + 1, n + 2]]]))
+    placed, check = inspect_mesh(mesh, "debris.ply")
+    assert len(placed.vertices) == n + 3
+    warning = next(w for w in check.warnings if "floating fragments" in w)
+    assert warning.startswith("debris.ply: 1 floating fragments (3 vertices") and "truth_fragments" in warning
 
 
 def test_units_policy():
