@@ -8,7 +8,8 @@ SCAN_DIR holds the poses' frames (scan_00, scan_01, ... with their truth poses, 
 or `scan --no-reconstruct` writes them), RESULT_DIR its reconstruction (report.json, mesh.ply).
 The truth's vertices under `--below` (height in the first pose's frame, the truth's units) are
 unwrapped about the vertical through their centre (angle against radius): scannable ones the mesh
-measures in grey, missed ones (backward distance over 2 % of L) in red; then, for every later pose,
+measures in grey, missed ones (backward distance over 2 % of L) in red, or purple where they lie on
+one of the truth's floating fragments (core.evaluate.object_parts: scan debris); then, for every later pose,
 its raw points there (the frames read again and cleaned by core.cleanup with the result's
 settings), coloured by what the filters did (the density filter, with the statistical one where a
 preset sets it; then the cluster filter), with their median distance to the truth.
@@ -22,7 +23,7 @@ import numpy as np
 
 from turntable_scanner.core import multipose as mp
 from turntable_scanner.core.cleanup import clean_cloud, filter_raw
-from turntable_scanner.core.evaluate import distances, point_to_mesh
+from turntable_scanner.core.evaluate import distances, object_parts, point_to_mesh
 from turntable_scanner.core.mesh_io import read_mesh
 from turntable_scanner.core.scan_format import find_scans, load_scan
 from turntable_scanner.core.scannable import scannable
@@ -68,8 +69,11 @@ def main() -> None:
 
     fig, axes = plt.subplots(len(dirs), 1, figsize=(16, 4.3 * len(dirs)), squeeze=False)
     axes = axes[:, 0]
+    part = object_parts(truth)[0]  # the truth's floating fragments (scan debris) apart
     axes[0].scatter(*unwrap(v[low & seen & ~missed]), s=3, c="0.8", label="scannable, measured")
-    axes[0].scatter(*unwrap(v[missed]), s=8, c="red", label=f"scannable, missed ({missed.sum()})")
+    axes[0].scatter(*unwrap(v[missed & part]), s=8, c="red", label=f"scannable, missed, on the object ({(missed & part).sum()})")
+    axes[0].scatter(*unwrap(v[missed & ~part]), s=8, c="purple",
+                    label=f"scannable, missed, on a floating fragment ({(missed & ~part).sum()})")
     axes[0].set_title(f"{report.get('object', '')}: truth vertices under {a.below:g} (angle about the axis, radius)")
     for ax, d, scan in zip(axes[1:], dirs[1:], scans[1:]):
         _, raw = mp._read_pose(d, scan, settings, check_frames(scan))
