@@ -13,12 +13,14 @@ from .mesh_io import TriMesh
 ACCURACY_FRACTION = 0.02  # 2 % of the longest axis L (the 2020 report's accuracy threshold)
 FAIL_FRACTION = 0.05  # the report fails a mesh with any forward distance above 5 % of L
 FSCORE_FRACTIONS = (0.005, 0.01)
-# A connected part of the ground truth holding less of its area than this is a fragment, not part of
-# the object: scanned meshes carry floating scan debris (the shared bird bath: 27 fragments of 3-41
-# vertices, together 0.27 % of its area and 1.25 % of its vertices, the largest 0.083 % of the area,
-# up to 10.6 % of L from the object), which a scanner's clean-up removes as outliers by design.
-# Completeness on the scannable surface is counted on the object's parts; the fragments are reported
-# apart (accuracy.truth_fragments), and the plain backward accuracy still counts every vertex.
+# The smallest connected parts of the ground truth that together hold less of its area than this are
+# fragments, not parts of the object: scanned meshes carry floating scan debris (the shared bird bath:
+# 27 fragments of 3-41 vertices, together 0.27 % of its area and 1.25 % of its vertices, the largest
+# 0.083 % of the area, up to 11.7 % of L from the object), which a scanner's clean-up removes as
+# outliers by design. Completeness on the scannable surface is counted on the object's parts; the
+# fragments are reported apart (accuracy.truth_fragments), and the plain backward accuracy still
+# counts every vertex. Together, not each: an object made of many small parts (a figure's separate
+# fingers) keeps them, and no more than this share of any truth's area is ever set apart.
 OBJECT_PART_AREA_FRACTION = 0.01
 
 
@@ -69,9 +71,9 @@ def _stats(d: np.ndarray, L: float) -> dict:
 
 def object_parts(mesh: TriMesh) -> tuple[np.ndarray, dict | None]:
     """(bool per vertex: on a part of the object, the fragments' summary or None). Parts are the
-    mesh's connected components (faces sharing a vertex); those holding less than
-    OBJECT_PART_AREA_FRACTION of the area are fragments. Vertices used by no face are not on the
-    object. The summary: fragments, vertices, area_pct, largest_area_pct, largest_extent_pct_L,
+    mesh's connected components (faces sharing a vertex); the smallest of them that together hold
+    less than OBJECT_PART_AREA_FRACTION of the area are fragments. Vertices used by no face are not
+    on the object. The summary: fragments, vertices, area_pct, largest_area_pct, largest_extent_pct_L,
     farthest_pct_L (a fragment vertex's distance from the object's parts, the farthest)."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
@@ -87,10 +89,14 @@ def object_parts(mesh: TriMesh) -> tuple[np.ndarray, dict | None]:
     share = np.bincount(label[f[:, 0]], area, minlength=count) / max(float(area.sum()), 1e-300)
     used = np.zeros(n, bool)
     used[f.ravel()] = True
-    on = used & (share[label] >= OBJECT_PART_AREA_FRACTION)
-    small = np.flatnonzero((share < OBJECT_PART_AREA_FRACTION) & (np.bincount(label[used], minlength=count) > 0))
-    if not small.size or not on.any():
-        return (on if on.any() else used), None
+    present = np.flatnonzero(np.bincount(label[used], minlength=count) > 0)
+    order = present[np.argsort(share[present], kind="stable")]  # smallest first
+    small = order[np.cumsum(share[order]) < OBJECT_PART_AREA_FRACTION]
+    fragment = np.zeros(count, bool)
+    fragment[small] = True
+    on = used & ~fragment[label]
+    if not small.size:
+        return on, None
     from scipy.spatial import cKDTree
     frag = used & ~on
     L = mesh.longest_axis

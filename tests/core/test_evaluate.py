@@ -108,3 +108,17 @@ def test_two_large_parts_are_both_the_object(icosphere):
     assert part.all() and info is None
     res = evaluate(truth, icosphere, scannable=np.ones(len(truth.vertices), bool))
     assert "truth_fragments" not in res and res["backward_scannable_pct"] == pytest.approx(50.0, abs=1)
+
+
+def test_many_small_parts_are_the_object_beyond_a_percent_of_the_area(icosphere):
+    """Fragments are the smallest parts that together hold under 1 % of the area: twenty small
+    spheres, each 2.2 % of the whole area (44 % together), are parts of the object."""
+    from turntable_scanner.core.evaluate import object_parts
+    v, f = [icosphere.vertices], [icosphere.faces]
+    n = len(icosphere.vertices)
+    for k in range(20):
+        v.append(0.2 * icosphere.vertices + [0.3 + 0.05 * k, 0.0, 0.0])
+        f.append(icosphere.faces + n)
+        n += len(icosphere.vertices)
+    part, info = object_parts(TriMesh(np.concatenate(v), np.concatenate(f)))
+    assert part.all() and info is None
