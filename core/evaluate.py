@@ -47,9 +47,15 @@ def sample_faces_with_normals(mesh: TriMesh, n: int, seed: int = 0) -> tuple[np.
     return pts, nrm / np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-300)
 
 
+def face_areas(mesh: TriMesh) -> np.ndarray:
+    """The area of each face."""
+    tri = mesh.vertices[mesh.faces]
+    return 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+
+
 def _sample_faces(mesh: TriMesh, n: int, seed: int):
     tri = mesh.vertices[mesh.faces]
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    area = face_areas(mesh)
     if len(tri) == 0 or area.sum() <= 0:
         return np.zeros((0, 3)), np.zeros(0, np.int64)
     rng = np.random.default_rng(seed)
@@ -78,14 +84,12 @@ def object_parts(mesh: TriMesh) -> tuple[np.ndarray, dict | None]:
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
     n, f = len(mesh.vertices), np.asarray(mesh.faces, np.int64)
-    on = np.zeros(n, bool)
     if len(f) == 0:
-        return on, None
+        return np.zeros(n, bool), None
     e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]]])
     count, label = connected_components(coo_matrix((np.ones(len(e), bool), (e[:, 0], e[:, 1])), shape=(n, n)),
                                         directed=False)
-    tri = mesh.vertices[f]
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    area = face_areas(mesh)
     share = np.bincount(label[f[:, 0]], area, minlength=count) / max(float(area.sum()), 1e-300)
     used = np.zeros(n, bool)
     used[f.ravel()] = True
@@ -100,7 +104,10 @@ def object_parts(mesh: TriMesh) -> tuple[np.ndarray, dict | None]:
     from scipy.spatial import cKDTree
     frag = used & ~on
     L = mesh.longest_axis
-    extent = max(float(np.ptp(mesh.vertices[label == c], axis=0).max()) for c in small)
+    lo, hi = np.full((count, 3), np.inf), np.full((count, 3), -np.inf)  # each fragment's bounding box
+    np.minimum.at(lo, label[frag], mesh.vertices[frag])
+    np.maximum.at(hi, label[frag], mesh.vertices[frag])
+    extent = float((hi[small] - lo[small]).max())
     return on, {"fragments": int(small.size), "vertices": int(frag.sum()), "area_pct": float(100.0 * share[small].sum()),
                 "largest_area_pct": float(100.0 * share[small].max()), "largest_extent_pct_L": 100.0 * extent / L,
                 "farthest_pct_L": 100.0 * float(cKDTree(mesh.vertices[on]).query(mesh.vertices[frag])[0].max()) / L}
@@ -157,7 +164,9 @@ def evaluate(truth: TriMesh, recon: TriMesh, scannable: np.ndarray | None = None
         out[f"fscore_{key}pct"] = 2 * p * r / (p + r) if p + r > 0 else 0.0
     if scannable is not None and scannable.any():
         part, fragments = object_parts(truth)
-        counted = scannable & part if (scannable & part).any() else scannable
+        counted = scannable & part
+        if not counted.any():
+            counted = scannable
         out["backward_scannable_pct"] = pct(bwd[counted], tol)
         out["scannable_fraction_pct"] = float(100.0 * scannable.mean())
         for f in FSCORE_FRACTIONS:
