@@ -8,7 +8,7 @@ reconstructed surface), stored as POINT attributes:
 
 - ``scan_error``: the distance, in the result's units;
 - ``scan_error_pct_L``: the same in % of the truth's longest axis L;
-- ``scan_error_color`` (FLOAT_COLOR): the fixed colour ramp below, 0 = blue .. 2 % of L (the
+- ``scan_error_color`` (FLOAT_COLOR): the fixed colour ramp of core.heat_scale, 0 = blue .. 2 % of L (the
   accuracy threshold) and above = red. It is the active colour attribute, so the Solid viewport's
   *Attribute* colour shows it too.
 
@@ -28,6 +28,8 @@ import numpy as np
 
 from ..core.errors import InputError
 from ..core.evaluate import ACCURACY_FRACTION, point_to_mesh
+# the one colour scale of every heat map (the material, the colour attribute, the legends, report.html)
+from ..core.heat_scale import RAMP, RAMP_TOP_PCT, error_colors, ramp_colors  # noqa: F401
 from ..core.mesh_io import TriMesh, read_mesh
 from .compat import node_tree
 
@@ -41,35 +43,8 @@ ATTR_PCT = "scan_error_pct_L"
 ATTR_COLOR = "scan_error_color"
 LAYOUTS = ("side_by_side", "overlay")
 SIDE_BY_SIDE_OFFSET = 1.2  # truth shifted along +X by this many L
-#: The ramp's top: errors at or above this many % of L are red (the 2020 report's threshold).
-RAMP_TOP_PCT = 100.0 * ACCURACY_FRACTION
-#: Fixed colour ramp (position 0..1 of RAMP_TOP_PCT, linear RGB): blue, cyan, green, yellow, red.
-RAMP = (
-    (0.00, (0.0, 0.0, 1.0)),
-    (0.25, (0.0, 1.0, 1.0)),
-    (0.50, (0.0, 1.0, 0.0)),
-    (0.75, (1.0, 1.0, 0.0)),
-    (1.00, (1.0, 0.0, 0.0)),
-)
 #: Direction of the material's fixed "light" (world space, towards the light).
 LIGHT_DIR = (-0.6, -0.45, 0.65)
-
-
-def ramp_colors(t) -> np.ndarray:
-    """RGBA (N, 4) float32 of the fixed ramp at t in 0..1 (clamped), linearly interpolated like
-    the ColorRamp node's LINEAR mode."""
-    t = np.clip(np.asarray(t, dtype=np.float64), 0.0, 1.0)
-    pos = np.array([p for p, _ in RAMP])
-    rgb = np.array([c for _, c in RAMP])
-    out = np.ones(t.shape + (4,), np.float32)
-    for k in range(3):
-        out[..., k] = np.interp(t, pos, rgb[:, k])
-    return out
-
-
-def error_colors(err_pct_L) -> np.ndarray:
-    """Colour of an error given in % of L: 0 = blue .. RAMP_TOP_PCT and above = red."""
-    return ramp_colors(np.asarray(err_pct_L, dtype=np.float64) / RAMP_TOP_PCT)
 
 
 def read_result(result_dir) -> dict:
