@@ -265,6 +265,8 @@ class ObjectScan:
             extra = {"pose_index": k, "truth_pose": truth_pose(self.plan, k), "pose_info": self.plan[k].scan_info(),
                      "merge": len(self.plan) > 1}
         self.jobs.append(ScanJob(self.scene, self.ob, self.out_dir, self.preset, **self._job_args, **extra))
+        if self.n_poses > 1:  # progress lines name the pose: "pose 2/3  frame 12/60  elapsed ...  ETA ..."
+            self.job.progress.label = f"pose {k + 1}/{self.n_poses}  frame"
 
     @property
     def job(self) -> ScanJob:

@@ -33,7 +33,9 @@ def build_parser() -> argparse.ArgumentParser:
     from ..core.validate import MAX_FACES
     p = argparse.ArgumentParser(prog="turntable-scanner",
                                 description="Simulated laser-stripe turntable 3D scanner and reconstruction.")
-    p.add_argument("--debug", action="store_true", help="print tracebacks of internal errors")
+    p.add_argument("--debug", action="store_true",
+                   help="print tracebacks of internal errors, and Blender's own start-up messages (the EGL lines "
+                        "it prints while it makes its OpenGL context, otherwise kept in the debug log)")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     s = sub.add_parser("scan", help="render a turntable scan of a mesh (or a batch), reconstruct it and report accuracy")
@@ -317,11 +319,26 @@ def _summary(report: dict, out: Path) -> str:
                 lines.append(f"    {p['scan']}: {p['frames_rendered']} rendered, first frame {p['first_frame_s']:.2f} s, "
                              f"then {p['seconds_per_frame']:.2f} s per frame")
     lines.append("  stage timings (s): " + ", ".join(f"{k} {v:.2f}" for k, v in report["timings_s"].items()))
-    lines.append(f"  points: {report['points']}")
+    lines.append(f"  points: {_points_line(report['points'])}")
     if report.get("mesh"):
         lines.append(f"  mesh: {report['mesh']['vertices']} vertices, {report['mesh']['faces']} faces")
     lines.append("  outputs: " + ", ".join(str(out / v) for v in report["outputs"].values()))
+    outputs = report["outputs"]
+    if outputs.get("report_html"):
+        lines.append(f"Open the report in a browser: {(out / outputs['report_html']).resolve().as_uri()}")
+    lines.append(f"In Blender: Scanner tab > Results > Import Result, with the output folder {out}"
+                 + (f"; the mesh alone: {out / outputs['mesh_ply']}" if outputs.get("mesh_ply") else ""))
     return "\n".join(lines)
+
+
+def _points_line(points: dict) -> str:
+    """The clean-up's counts in words: what each pose detected and kept, and the merge."""
+    def one(p):
+        return f"{p.get('after_cluster_filter', '?')} kept of {p.get('detected', '?')} detected"
+    if "per_pose" in points:
+        return "; ".join(f"pose {k + 1}: {one(p)}" for k, p in enumerate(points["per_pose"])) + \
+            f"; {points.get('merged', '?')} merged"
+    return one(points)
 
 
 def _object_name(spec: str) -> str:
@@ -597,6 +614,12 @@ def run(argv) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # argparse exits 2 on usage errors, 0 on --help
         return int(exc.code or 0)
+    from .native_messages import quiet_first_eevee_render
+    with quiet_first_eevee_render(enabled=not args.debug):  # Blender's EGL start-up lines into the debug log
+        return _run(parser, args)
+
+
+def _run(parser, args) -> int:
     from ..core.errors import InputError
     try:
         if args.command == "presets":

@@ -96,15 +96,16 @@ class CleanedPose:
     seconds: dict
 
 
-def _read_pose(scan_dir, scan, settings: dict, layouts: dict, progress_stream=None, fed=None):
+def _read_pose(scan_dir, scan, settings: dict, layouts: dict, progress_stream=None, fed=None, label: str = ""):
     """A pose's frames from disk, detected and triangulated: its CloudBuilder and raw cloud. `fed`:
-    a CloudBuilder (merge=True) the capture side already fed every frame of the pose, used instead."""
+    a CloudBuilder (merge=True) the capture side already fed every frame of the pose, used instead.
+    `label`: the progress lines' (default: the scan folder's name)."""
     frames = scan.frames[:: int(settings.get("image_skip", 1))]
     if fed is not None and len(frames) == len(scan.frames) == fed.frames_done:
         b = fed
     else:
         b = CloudBuilder(scan, settings, StageTimer(), layouts, merge=True)
-        b.read_and_add_all(frames, Progress(len(frames), f"{scan_dir.name} frame", progress_stream,
+        b.read_and_add_all(frames, Progress(len(frames), label or f"{scan_dir.name} frame", progress_stream,
                                             every=max(1, len(frames) // 10)))
     raw = b.cloud()
     if len(raw) == 0:
@@ -218,7 +219,8 @@ def reconstruct_pose(source, pose: int, preset: dict, progress_stream=None) -> P
     layouts = check_frames(scan)
     check_truth_fits(scan)
     if load_pose_cloud(d, scan, settings) is None:
-        builder, raw = _read_pose(d, scan, settings, layouts, progress_stream)
+        builder, raw = _read_pose(d, scan, settings, layouts, progress_stream,
+                                  label=f"pose {pose + 1}/{len(scan_dirs)}  reading frame")
         save_pose_cloud(d, scan, settings, _cleaned(scan, raw, settings, int(settings.get("image_skip", 1)),
                                                    FramesRead.of(builder, scan)))
     return d / POSE_CLOUD
@@ -362,7 +364,8 @@ def _clean_and_pair(pool, scan_dirs, scans, settings, layouts, skip, prior, opts
             pending.append(Future())
             pending[-1].set_result(done)
         else:
-            builder, raw = _read_pose(d, scan, settings, layouts, progress_stream, builders[len(pending)] if builders else None)
+            builder, raw = _read_pose(d, scan, settings, layouts, progress_stream, builders[len(pending)] if builders else None,
+                                      f"pose {len(pending) + 1}/{len(scan_dirs)}  reading frame")
             pending.append(pool.submit(_cleaned, scan, raw, settings, skip, FramesRead.of(builder, scan)))
         start_pairs()
     with timer.stage("wait"):

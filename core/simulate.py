@@ -40,14 +40,15 @@ def simulate_poses(mesh: TriMesh, out_dir, preset: dict, spec="1", seed: int = 0
         m = p.placement
         scans.append(simulate_scan(TriMesh(mesh.vertices @ m[:3, :3].T + m[:3, 3], mesh.faces), out_dir, preset,
                                    settings, p.index, progress_stream, object_name, resume, units,
-                                   truth_pose=truth_pose(plan, p.index), pose_info=p.scan_info(), steps=steps))
+                                   truth_pose=truth_pose(plan, p.index), pose_info=p.scan_info(), steps=steps,
+                                   progress_label=f"pose {p.index + 1}/{len(plan)}  frame" if len(plan) > 1 else "frame"))
     return scans
 
 
 def simulate_scan(mesh: TriMesh, out_dir, preset: dict, settings: RaycastSettings = RaycastSettings(),
                   pose_index: int = 0, progress_stream=None, object_name: str = "object", resume: bool = False,
                   units: str = "m", truth_pose: np.ndarray | None = None, pose_info: dict | None = None,
-                  steps: range | None = None) -> Scan:
+                  steps: range | None = None, progress_label: str = "frame") -> Scan:
     """Render a full turn of `mesh` into out_dir/scan_NN/ and write out_dir/truth.ply; `units` is the
     mesh's length unit, recorded in scan.json. With resume, frames on disk with a sound header of the
     right size are kept (frames are written atomically, so a killed run leaves whole frames only).
@@ -100,7 +101,7 @@ def simulate_scan(mesh: TriMesh, out_dir, preset: dict, settings: RaycastSetting
     # the renderer sees the true rig; scan.json (scan) the calibrated one
     true_scan = replace_geometry(scan, geo.camera, lasers, geo.turntable) if error else scan
     renderer = RaycastRenderer(placed, true_scan, settings)
-    prog = Progress(len(todo), "frame", progress_stream, every=max(1, len(todo) // 10))
+    prog = Progress(len(todo), progress_label, progress_stream, every=max(1, len(todo) // 10))
     for i in todo:
         for fr in [f for f in frames if f.index % n == i] + (off[i:i + 1] if off else []):
             path = scan.frame_path(fr)

@@ -140,8 +140,14 @@ def test_poses_flag_scans_registers_and_reports_each_pose(tmp_path, capsys):
     poses = report["registration"]["poses"]
     assert [p["scan"] for p in poses] == ["scan_00", "scan_01"] and poses[1]["status"] == "ok"
     assert rc == cli.EXIT_OK and poses[1]["rotation_error_deg"] < 0.5
-    assert "pose scan_01: ok" in capsys.readouterr().out
+    printed = capsys.readouterr()
+    assert "pose scan_01: ok" in printed.out
     assert report["scans"][1]["pose"]["label"] == "x180"
+    # progress lines name the pose; the summary says where the result is and how to open it
+    assert "pose 1/2  frame 90/90" in printed.err and "pose 2/2  frame 90/90" in printed.err
+    assert f"Open the report in a browser: {(out / 'report.html').resolve().as_uri()}" in printed.out
+    assert f"Import Result, with the output folder {out}" in printed.out
+    assert "points: pose 1: " in printed.out and "{'" not in printed.out  # counts in words, no Python dict
 
 
 def test_scan_without_reconstruction_names_every_pose_folder(tmp_path, capsys):

@@ -289,5 +289,5 @@ def test_scan_heatmap_flag_puts_the_blender_picture_in_report_html(tmp_path):
     assert rc in (cli.EXIT_OK, cli.EXIT_FLAGGED)
     assert (out / "heatmap.png").stat().st_size > 10000
     html = (out / "report.html").read_text()
-    assert "Heat map rendered by Blender" in html and html.count("data:image/png;base64,") == 3
+    assert "Heat map rendered by Blender" in html and html.count("src='data:image/png;base64,") == 3
     assert json.loads((out / "report.json").read_text())["outputs"]["heatmap"] == "heatmap.png"
