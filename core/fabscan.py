@@ -166,6 +166,19 @@ def import_capture(src, out_dir, config=None, pose: int = 0) -> Scan:
     return write_imported(read_capture(src, Path(out_dir) / f"scan_{pose:02d}", config), out_dir)
 
 
+def calibration_block(cal: Calibration, deviations: dict | None = None) -> dict:
+    """default.config.json's `calibration` block of a calibration (`deviations`: laser index ->
+    the plane fit's deviation, mm, as FabScanPi reports it)."""
+    deviations = deviations or {}
+    return {
+        "weight_matrix": [], "dist_camera_matrix": [],
+        "camera_matrix": cal.camera_matrix.tolist(), "distortion_vector": cal.distortion.tolist(),
+        "laser_planes": [{"deviation": float(deviations.get(i, 0)), "distance": float(cal.planes[i][1]),
+                          "normal": cal.planes[i][0].tolist()} for i in sorted(cal.planes)],
+        "platform_translation": cal.translation.tolist(), "platform_rotation": cal.rotation.tolist(),
+    }
+
+
 def export_capture(scan: Scan, out_dir, scan_id: str = "scan", quality: int = 95) -> Path:
     """Write a scan as a FabScanPi capture: out_dir/default.config.json, default.settings.json and
     out_dir/<scan_id>/raw_laser_<l>/<scan_id>_<NNN>.jpg raw frames (camera rotate + hflip, as the
@@ -182,13 +195,7 @@ def export_capture(scan: Scan, out_dir, scan_id: str = "scan", quality: int = 95
         "folders": {"www": "/usr/share/fabscanpi/", "scans": "/home/pi/scans/"},
         "laser": {"interleaved": "False", "numbers": len(scan.lasers), "color": "R (RGB)"},
         "scanner_type": "laserscanner",
-        "calibration": {
-            "weight_matrix": [], "dist_camera_matrix": [],
-            "camera_matrix": cal.camera_matrix.tolist(), "distortion_vector": cal.distortion.tolist(),
-            "laser_planes": [{"deviation": 0, "distance": cal.planes[i][1], "normal": cal.planes[i][0].tolist()}
-                             for i in sorted(cal.planes)],
-            "platform_translation": cal.translation.tolist(), "platform_rotation": cal.rotation.tolist(),
-        },
+        "calibration": calibration_block(cal),
         "turntable": {"steps": n * resolution, "radius": math.ceil(scan.turntable.radius * mm),
                       "height": math.ceil(scan.turntable.height * mm)},
         "camera": {"resolution": {"width": cam.height, "height": cam.width}, "rotate": "True", "hflip": "True",

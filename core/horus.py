@@ -133,6 +133,21 @@ def import_capture(src, out_dir, config=None, pose: int = 0) -> Scan:
     return write_imported(read_capture(src, Path(out_dir) / f"scan_{pose:02d}", config), out_dir)
 
 
+def calibration_settings(cal: Calibration, raw_width: int, raw_height: int, rotate_hflip_vflip=(False, False, False)) -> dict:
+    """settings.json's `calibration_settings` of a calibration, for raw frames of raw_width x
+    raw_height turned by the camera's rotate, hflip and vflip."""
+    rotate, hflip, vflip = rotate_hflip_vflip
+    cs = {"camera_matrix": cal.camera_matrix.tolist(), "distortion_vector": cal.distortion.tolist(),
+          "use_distortion": True, "rotation_matrix": cal.rotation.tolist(),
+          "translation_vector": cal.translation.tolist(), "camera_width": int(raw_width),
+          "camera_height": int(raw_height), "camera_rotate": bool(rotate), "camera_hflip": bool(hflip),
+          "camera_vflip": bool(vflip)}
+    for i, side in enumerate(SIDES):
+        n_, d = cal.planes.get(i, ([0.0, 0.0, 0.0], 0.0))
+        cs[f"normal_{side}"], cs[f"distance_{side}"] = list(map(float, n_)), float(d)
+    return {k: {"value": v} for k, v in cs.items()}
+
+
 def export_capture(scan: Scan, out_dir) -> Path:
     """Write a scan as a Horus capture: out_dir/settings.json (calibration, motor step, machine
     size) and 8-bit sRGB PNG frames laser_left/, laser_right/, no_laser/ (laser-off frames), turned
@@ -143,17 +158,10 @@ def export_capture(scan: Scan, out_dir) -> Path:
     cal = from_scan(scan, order)
     cam = scan.camera
     mm = {"m": MM, "cm": 10.0, "mm": 1.0}[scan.units]
-    cs = {"camera_matrix": cal.camera_matrix.tolist(), "distortion_vector": cal.distortion.tolist(),
-          "use_distortion": True, "rotation_matrix": cal.rotation.tolist(),
-          "translation_vector": cal.translation.tolist(), "camera_width": cam.height, "camera_height": cam.width,
-          "camera_rotate": True, "camera_hflip": True, "camera_vflip": False}
-    for i, side in enumerate(SIDES):
-        n_, d = cal.planes.get(i, ([0.0, 0.0, 0.0], 0.0))
-        cs[f"normal_{side}"], cs[f"distance_{side}"] = list(map(float, n_)), float(d)
     used = sorted(order.values())
     settings = {
         "settings_version": 1,
-        CAL: {k: {"value": v} for k, v in cs.items()},
+        CAL: calibration_settings(cal, cam.height, cam.width, (True, True, False)),
         "profile_settings": {"motor_step_scanning": {"value": 360.0 / n},
                              "use_laser": {"value": "Both" if len(used) == 2 else SIDES[used[0]].capitalize()},
                              "use_roi": {"value": False}},

@@ -52,31 +52,36 @@ class RaycastRenderer:
         centre = scan.turntable.center + scan.turntable.axis * scan.turntable.height * 0.4
         self.px_world = np.linalg.norm(centre - cam.center) / cam.fx
 
-    def _scene(self, angle_deg: float):
+    def _scene(self, angle_deg: float, mesh: TriMesh | None = None):
         tt = self.scan.turntable
+        mesh = self.mesh if mesh is None else mesh
         rot = rotation_about_axis(angle_deg, tt.axis)
-        verts = (self.mesh.vertices - tt.center) @ rot.T + tt.center
+        verts = (mesh.vertices - tt.center) @ rot.T + tt.center
         scene = self._o3d.t.geometry.RaycastingScene()
         scene.add_triangles(self._o3d.core.Tensor(verts.astype(np.float32)),
-                            self._o3d.core.Tensor(self.mesh.faces.astype(np.uint32)))
+                            self._o3d.core.Tensor(mesh.faces.astype(np.uint32)))
         return scene
 
-    def render(self, angle_deg: float, laser_id: int = 0, laser_on: bool = True, frame_index: int = 0):
+    def render(self, angle_deg: float, laser_id: int = 0, laser_on: bool = True, frame_index: int = 0,
+               mesh: TriMesh | None = None, ambient: float | None = None):
         """(image float32 HxWx3 in [0, 1], true stripe centre u per row (NaN where none)). With
         `supersample` > 1 each pixel is the mean of ss x ss rays over its area; the true centres
-        come from the pixel-centre rays."""
+        come from the pixel-centre rays. `mesh` (the same faces, so the same face colours) and
+        `ambient` replace the renderer's for this frame (a calibration board in each of its poses,
+        lit or dark)."""
         laser = self.scan.laser(laser_id)
-        scene = self._scene(angle_deg)
-        img, centre_u = self._shade(scene, self.dirs, laser, laser_on, centres=True)
+        scene = self._scene(angle_deg, mesh)
+        amb = self.s.ambient if ambient is None else float(ambient)
+        img, centre_u = self._shade(scene, self.dirs, laser, laser_on, centres=True, ambient=amb)
         if self.sub_dirs:
-            img = np.mean([self._shade(scene, d, laser, laser_on)[0] for d in self.sub_dirs], axis=0)
+            img = np.mean([self._shade(scene, d, laser, laser_on, ambient=amb)[0] for d in self.sub_dirs], axis=0)
         img = img.reshape(*self.shape, 3)
         if self.s.noise > 0:
             rng = np.random.default_rng(self.s.seed + 7919 * frame_index + (0 if laser_on else 1))
             img = img + rng.normal(0.0, self.s.noise, img.shape).astype(np.float32)
         return np.clip(img, 0.0, 1.0), centre_u
 
-    def _shade(self, scene, dirs, laser, laser_on: bool, centres: bool = False):
+    def _shade(self, scene, dirs, laser, laser_on: bool, centres: bool = False, ambient: float | None = None):
         """Radiance (n, 3) of one ray per pixel along `dirs`, and the true stripe centres if asked."""
         o3d = self._o3d
         cam = self.scan.camera
@@ -96,7 +101,7 @@ class RaycastRenderer:
         # Lambertian ambient term seen by the camera
         ndotv = np.abs(np.einsum("ij,ij->i", normals, -dirs))
         img = np.zeros((n, 3), np.float32)
-        img[ok] = self.s.ambient * albedo[ok] * ndotv[ok, None]
+        img[ok] = (self.s.ambient if ambient is None else ambient) * albedo[ok] * ndotv[ok, None]
         centre_u = np.full(self.shape[0], np.nan)
         if laser_on:
             d = np.full(n, np.inf)

@@ -1,0 +1,108 @@
+"""Calibration from rendered chessboard frames (analytic renderer, small images), scored against
+the rig that rendered them; what stops it with a clear error."""
+
+import shutil
+
+import numpy as np
+import pytest
+
+from turntable_scanner.core.calibration import canonical_order, estimate
+from turntable_scanner.core.calibration_capture import (CapturePlan, ChessboardPattern, capture_plan, pattern_for,
+                                                        render_capture)
+from turntable_scanner.core.calibration_score import score
+from turntable_scanner.core.errors import InputError
+from turntable_scanner.core.images import write_frame
+from turntable_scanner.core.presets import load_preset
+from turntable_scanner.core.rig_geometry import build_rig
+
+W, H = 640, 360  # a third of the default rig's 1152 x 648: the bounds below are this size's
+R, HEIGHT, L = 0.1, 0.2, 0.2
+
+
+@pytest.fixture(scope="module")
+def capture(tmp_path_factory):
+    rig = build_rig(R, HEIGHT, W, H, dict(load_preset("default")["rig"], lasers=2))
+    pattern = pattern_for(R, HEIGHT)
+    frames = capture_plan(CapturePlan(views=7), [0, 1])
+    out = tmp_path_factory.mktemp("calibration")
+    render_capture(out, frames, pattern, rig.camera, rig.lasers, rig.turntable)
+    return out, rig, pattern, frames
+
+
+@pytest.fixture(scope="module")
+def result(capture):
+    out, rig, pattern, frames = capture
+    return estimate(out, frames, pattern, W, H, [0, 1], rig.turntable)
+
+
+def test_plan_is_fabscanpi_s_sequence():
+    frames = capture_plan(CapturePlan(views=5, sweep_deg=60, laser_max_deg=30), [0, 1])
+    kinds = [(f.kind, f.angle_deg, f.laser_id) for f in frames]
+    # the pattern lit at each angle; at the angles facing the camera one dark frame per laser after it
+    assert kinds[:4] == [("pattern", -60.0, None), ("pattern", -30.0, None), ("laser", -30.0, 0), ("laser", -30.0, 1)]
+    assert sum(k == "laser" for k, *_ in kinds) == 6 and sum(k == "handheld" for k, *_ in kinds) == 6
+    assert frames[3].file == "frames/calibration_003.tif"
+
+
+def test_clean_capture_calibrates_the_rendered_rig(capture, result):
+    out, rig, pattern, frames = capture
+    assert result.skipped == []
+    s = score(result, rig.camera, rig.lasers, rig.turntable, L)
+    assert s["reprojection_rms_px"] < 0.2
+    assert abs(s["fx_pct"]) < 0.3 and abs(s["fy_pct"]) < 0.3
+    assert abs(s["cx_px"]) < 2.0 and abs(s["cy_px"]) < 2.0
+    assert s["axis_deg"] < 0.1 and s["axis_position_pct_L"] < 0.5
+    assert len(s["lasers"]) == 2
+    for la in s["lasers"]:
+        assert la["normal_deg"] < 0.2 and la["offset_pct_L"] < 0.4
+    # in the turntable frame: the axis is +Z, the camera where the rig put it
+    assert np.linalg.norm(result.camera.center - rig.camera.center) < 0.01 * L * 10
+    assert all(f.rms < 0.001 * L for f in result.laser_fits)
+
+
+def test_a_frame_without_the_pattern_is_named_and_skipped(capture, tmp_path):
+    out, rig, pattern, frames = capture
+    shutil.copytree(out, tmp_path / "c")
+    lost = next(f for f in frames if f.kind == "pattern" and f.angle_deg == 60.0)
+    write_frame(tmp_path / "c" / lost.file, np.zeros((H, W, 3), np.float32))
+    res = estimate(tmp_path / "c", frames, pattern, W, H, [0, 1], rig.turntable)
+    assert [s["frame"] for s in res.skipped] == [lost.file]
+    assert len(res.views) == sum(f.laser_id is None for f in frames) - 1
+
+
+def test_too_few_turntable_views_stop_with_the_frames_named(capture):
+    out, rig, pattern, frames = capture
+    few = [f for f in frames if f.kind != "pattern" or f.angle_deg in (0.0, 20.0)]
+    with pytest.raises(InputError, match="found in 2 of the 2 turntable views"):
+        estimate(out, few, pattern, W, H, [0, 1], rig.turntable)
+
+
+def test_a_laser_never_on_the_pattern_stops(capture, tmp_path):
+    out, rig, pattern, frames = capture
+    shutil.copytree(out, tmp_path / "c")
+    for f in frames:
+        if f.laser_id == 1:
+            write_frame(tmp_path / "c" / f.file, np.zeros((H, W, 3), np.float32))
+    with pytest.raises(InputError, match="laser 1: its stripe was not found"):
+        estimate(tmp_path / "c", frames, pattern, W, H, [0, 1], rig.turntable)
+
+
+def test_a_turntable_turning_the_other_way_stops(capture):
+    out, rig, pattern, frames = capture
+    from dataclasses import replace
+    flipped = [replace(f, angle_deg=-f.angle_deg) if f.held is None else f for f in frames]
+    with pytest.raises(InputError, match="turns the other way"):
+        estimate(out, flipped, pattern, W, H, [0, 1], rig.turntable)
+
+
+def test_corners_are_put_in_the_pattern_s_order():
+    p = ChessboardPattern(columns=4, rows=3, square_size=0.01, origin_distance=0.02)
+    i, j = np.meshgrid(np.arange(4), np.arange(3))
+    img = np.stack([100 + 10 * i.ravel(), 200 - 10 * j.ravel()], axis=1).astype(float)  # rows up the image
+    for seen in (img, img[::-1], img.reshape(3, 4, 2)[::-1].reshape(-1, 2)):
+        assert np.array_equal(canonical_order(seen, p), img)
+
+
+def test_a_pattern_whose_squares_reach_below_the_plate_is_refused():
+    with pytest.raises(InputError, match="origin_distance"):
+        ChessboardPattern(square_size=0.02, origin_distance=0.02).check()
