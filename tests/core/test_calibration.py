@@ -106,3 +106,67 @@ def test_corners_are_put_in_the_pattern_s_order():
 def test_a_pattern_whose_squares_reach_below_the_plate_is_refused():
     with pytest.raises(InputError, match="origin_distance"):
         ChessboardPattern(square_size=0.02, origin_distance=0.02).check()
+
+
+# ---------------------------------------------------------------- files: calibration.json, FabScanPi, Horus, HTML
+
+def _dummy_frames(folder, w, h, n=3):
+    import imageio.v3 as iio
+    folder.mkdir(parents=True)
+    for j in range(n):
+        iio.imwrite(folder / f"cal_{j:03d}.png", np.zeros((h, w, 3), np.uint8))
+
+
+@pytest.fixture(scope="module")
+def written(capture, result):
+    from turntable_scanner.core.calibration_output import write_calibration
+    out, rig, pattern, frames = capture
+    s = score(result, rig.camera, rig.lasers, rig.turntable, L)
+    data = write_calibration(out / "CAL", result, pattern, frames, W, H, scores=s, frames_root=out)
+    return out / "CAL", data
+
+
+def test_calibration_json_holds_the_rig_as_scan_json_has_it(written, result):
+    from turntable_scanner.core.calibration_output import load_calibration
+    cal, data = written
+    camera, lasers, turntable, d = load_calibration(cal)
+    assert d["format"] == "turntable-calibration" and d["version"] == 1 and "scores" in d
+    assert camera.fx == pytest.approx(result.camera.fx) and np.allclose(camera.cam_to_table, result.camera.cam_to_table)
+    assert [la.id for la in lasers] == [0, 1] and np.allclose(lasers[1].normal, result.lasers[1].normal)
+    assert set(d["camera"]) == {"fx", "fy", "cx", "cy", "distortion", "cam_to_table"}
+    html = (cal / "calibration.html").read_text()
+    assert "data:image/png;base64," in html and "<svg" in html and "reprojection" in html
+
+
+def test_calibration_json_errors_name_the_field(tmp_path):
+    from turntable_scanner.core.calibration_output import load_calibration
+    with pytest.raises(InputError, match="calibration file not found"):
+        load_calibration(tmp_path)
+    (tmp_path / "calibration.json").write_text('{"format": "turntable-scan"}')
+    with pytest.raises(InputError, match="format"):
+        load_calibration(tmp_path)
+
+
+def test_fabscan_and_horus_files_read_back_as_the_calibration(written, result, tmp_path):
+    from turntable_scanner.core import fabscan, horus
+    cal, _ = written
+    fab = tmp_path / "fab"
+    _dummy_frames(fab / "cal" / "raw_laser_0", W, H)
+    _dummy_frames(fab / "cal" / "raw_laser_1", W, H)
+    shutil.copy(cal / "default.config.json", fab)
+    hor = tmp_path / "horus"
+    _dummy_frames(hor / "laser_left", W, H)
+    _dummy_frames(hor / "laser_right", W, H)
+    shutil.copy(cal / "settings.json", hor)
+    for mod, src in ((fabscan, fab), (horus, hor)):
+        scan = mod.read_capture(src, tmp_path / "scan")
+        cam = scan.camera
+        assert (cam.fx, cam.fy, cam.cx, cam.cy) == pytest.approx(
+            (result.camera.fx, result.camera.fy, result.camera.cx, result.camera.cy))
+        assert np.allclose(cam.cam_to_table, result.camera.cam_to_table, atol=1e-9)
+        # the scanners number their lasers by image side; each plane is one of ours
+        for la in scan.lasers:
+            best = max(abs(la.normal @ m.normal) for m in result.lasers)
+            assert best == pytest.approx(1.0, abs=1e-9)
+            mine = max(result.lasers, key=lambda m: abs(la.normal @ m.normal))
+            assert abs((la.point - mine.point) @ mine.normal) < 1e-9
