@@ -68,6 +68,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--pose-seed", type=int, default=0, help="seed of the poses' random in-plane turns (default 0)")
     _registration_flags(s)
     _self_calibration_flag(s)
+    s.add_argument("--calibration", type=Path, metavar="CAL/calibration.json",
+                   help="reconstruct with this calibration (`calibrate`): scan.json records the calibrated rig, "
+                        "truth.calibration the rendered one")
     s.add_argument("--heatmap", action="store_true",
                    help="also render heatmap.png (Blender, Eevee) of the result beside its ground truth, "
                         "with the colour scale, and put it in report.html")
@@ -178,6 +181,8 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--out", required=True, type=Path, help="capture folder to write")
 
     sub.add_parser("presets", help="list the presets")
+    from .calibrate_cli import add_calibrate_parser
+    add_calibrate_parser(sub)
     return p
 
 
@@ -379,6 +384,9 @@ def _scan(args) -> int:
     _check_spread(args)
     check_output_dir(args.out, folders, [s for _, s in objects if s.lower() != "suzanne"], batch, args.resume)
     preset = _preset(args)
+    if args.calibration is not None and (batch or chunk or spread):
+        raise InputError("--calibration applies to one object's whole scan in one process; expected one MESH and no "
+                         "--pose, --frame-range, --jobs or --scheduler", args.calibration, "--calibration")
     if spread:
         from ..core import distribute
         steps = int(preset["capture"].get("frames", 400))
@@ -391,9 +399,18 @@ def _scan(args) -> int:
     from .capture import scan_file
 
     def scan_one(spec, out):
-        report = scan_file(spec, out, preset, resume=args.resume, reconstruct=not args.no_reconstruct, up=args.up,
-                           units=args.units, max_faces=args.max_faces, poses=args.poses, pose_seed=args.pose_seed,
-                           registration=_registration(args), pose=args.pose, steps=args.frame_range)
+        calibrated = args.calibration is not None
+        report = scan_file(spec, out, preset, resume=args.resume, reconstruct=not (args.no_reconstruct or calibrated),
+                           up=args.up, units=args.units, max_faces=args.max_faces, poses=args.poses,
+                           pose_seed=args.pose_seed, registration=_registration(args), pose=args.pose,
+                           steps=args.frame_range)
+        if calibrated:  # the frames rendered with the true rig, scan.json told the calibrated one
+            from ..core.pipeline import reconstruct
+            from .calibrate_cli import apply_to_scan
+            apply_to_scan(report, args.calibration)
+            if not args.no_reconstruct:
+                report = reconstruct(Path(out), preset, out_dir=Path(out), registration=_registration(args),
+                                     progress_stream=sys.stderr)
         if args.heatmap and not args.no_reconstruct:
             from .result_render import add_heatmap_to_report
             report = add_heatmap_to_report(out)
@@ -687,6 +704,9 @@ def _run(parser, args) -> int:
             return EXIT_OK
         if args.command == "scan":
             return _scan(args)
+        if args.command == "calibrate":
+            from .calibrate_cli import calibrate
+            return calibrate(args)
     except InputError as exc:
         print(f"turntable-scanner: error: {exc}", file=sys.stderr)
         return EXIT_INPUT

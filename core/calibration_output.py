@@ -273,3 +273,37 @@ def calibrate_mesh(mesh, out_dir, preset: dict, plan: CapturePlan = CapturePlan(
         "views": plan.views, "sweep_deg": plan.sweep_deg, "laser_max_deg": plan.laser_max_deg, "held": len(plan.held)},
         **({"effects": fx.record()} if fx.active else {})}
     return write_calibration(out_dir, result, pattern, frames, w, h, fx.encoding, units, scores, truth, source), result
+
+
+def apply_calibration(scan_dir, calibration) -> Scan:
+    """Write a calibration into a scan directory's scan.json: its camera, lasers and turntable
+    axis become the calibrated ones (the frames, their angles, the working volume stay), and the
+    rig the frames were rendered with is kept under truth.calibration (where an injected error's
+    record is already there, that one: it holds the rendered rig too)."""
+    from dataclasses import replace
+    from .scan_format import load_scan, save_scan
+    from .sensor_effects import calibration_record
+    scan = load_scan(scan_dir)
+    camera, lasers, turntable, data = load_calibration(calibration)
+    path = Path(calibration)
+    if (camera.width, camera.height) != (scan.camera.width, scan.camera.height):
+        raise InputError(f"calibrated for {camera.width}x{camera.height} frames, the scan's are "
+                         f"{scan.camera.width}x{scan.camera.height}: calibrate with the scan's preset and resolution",
+                         path, "image")
+    if data.get("units", "m") != scan.units:
+        raise InputError(f"calibration in {data.get('units')!r}, the scan in {scan.units!r}: calibrate with the scan's "
+                         "--units", path, "units")
+    mine = {la.id: la for la in lasers}
+    missing = sorted(la.id for la in scan.lasers if la.id not in mine)
+    if missing:
+        raise InputError(f"no plane for laser(s) {missing} of the scan (the calibration has {sorted(mine)}): calibrate "
+                         "with the scan's preset (its rig.lasers)", path, "lasers")
+    truth = dict(scan.truth or {})
+    if "calibration" not in truth:
+        truth["calibration"] = calibration_record(scan.camera, scan.lasers, scan.turntable, {})
+    scan = replace(scan, camera=replace(camera, width=scan.camera.width, height=scan.camera.height),
+                   lasers=[replace(la, point=mine[la.id].point, normal=mine[la.id].normal) for la in scan.lasers],
+                   turntable=replace(scan.turntable, center=turntable.center, axis=turntable.axis), truth=truth,
+                   source={**scan.source, "calibration": str(path.resolve())})
+    save_scan(scan, scan.root)
+    return scan

@@ -1,0 +1,47 @@
+"""`calibrate MESH --out CAL` and `scan --calibration CAL/calibration.json` through the command line
+(analytic renderer, small frames)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from turntable_scanner.addon import cli
+
+
+@pytest.fixture(scope="module")
+def cal(tmp_path_factory):
+    out = tmp_path_factory.mktemp("cal") / "CAL"
+    rc = cli.run(["calibrate", "suzanne", "--out", str(out), "--resolution", "25", "--views", "5"])
+    assert rc == cli.EXIT_OK
+    return out
+
+
+def test_calibrate_writes_the_calibration_and_its_scores(cal):
+    data = json.loads((cal / "calibration.json").read_text())
+    assert data["format"] == "turntable-calibration" and data["image"] == {"width": 480, "height": 270}
+    assert data["scores"]["reprojection_rms_px"] < 0.3 and abs(data["scores"]["fx_pct"]) < 1.5
+    assert data["truth"]["calibration"]["camera"]["fx"] == pytest.approx(data["camera"]["fx"], rel=0.015)
+    for name in ("calibration.html", "default.config.json", "settings.json", "frames/calibration_000.tif"):
+        assert (cal / name).exists(), name
+
+
+def test_scan_with_the_calibration_reconstructs_with_it(cal, tmp_path, capsys):
+    out = tmp_path / "s"
+    rc = cli.run(["scan", "suzanne", "--out", str(out), "--engine", "raycast", "--resolution", "25", "--frames", "40",
+                  "--calibration", str(cal / "calibration.json")])
+    assert rc in (cli.EXIT_OK, cli.EXIT_FLAGGED), capsys.readouterr().err
+    scan = json.loads((out / "scan_00" / "scan.json").read_text())
+    calibrated = json.loads((cal / "calibration.json").read_text())
+    assert scan["camera"] == calibrated["camera"]
+    assert np.allclose(scan["lasers"][0]["normal"], calibrated["lasers"][0]["normal"])
+    assert scan["truth"]["calibration"]["camera"]["fx"] != scan["camera"]["fx"]  # the rendered rig kept
+    report = json.loads((out / "report.json").read_text())
+    assert report["accuracy"]["forward_pct"] > 95.0
+
+
+def test_a_calibration_of_another_image_size_is_refused(cal, tmp_path, capsys):
+    rc = cli.run(["scan", "suzanne", "--out", str(tmp_path / "s"), "--engine", "raycast", "--resolution", "20",
+                  "--frames", "8", "--calibration", str(cal / "calibration.json")])
+    assert rc == cli.EXIT_INPUT
+    assert "calibrate with the scan's preset and resolution" in capsys.readouterr().err
