@@ -320,7 +320,7 @@ def summary_words(report: dict, missed: dict | None = None) -> str:
     L, tol = acc["longest_axis"], acc["threshold"]
     fmax = acc["forward"]["max_pct_L"]
     out.append(f"<b>Accuracy:</b> {acc['forward_pct']:.2f} % of the reconstruction lies within 2 % of L "
-               f"({_length(tol, units)}; L, the truth's longest axis, is {_length(L, units)}) of the truth; its largest "
+               f"({_length(tol, units)}; L = {_length(L, units)}, the truth's longest axis) of the truth; its largest "
                f"error is {fmax:.3f} % of L ({_length(fmax / 100 * L, units)}), its mean {acc['forward']['mean_pct_L']:.3f} % "
                f"of L. The mesh {'passes' if acc['passes_report_rule'] else '<b>fails</b>'} the 2020 report's rule "
                f"(forward &ge; 90 %, no error above 5 % of L).")
@@ -338,9 +338,19 @@ def summary_words(report: dict, missed: dict | None = None) -> str:
             fc = max(missed["facing"].items(), key=lambda kv: kv[1])
             where = (f": {h[1]:.0f} % of them in the {h[0]} third of the object's height, {fc[1]:.0f} % on surfaces "
                      f"facing {fc[0]}")
-        hidden = (f" What the camera and the laser cannot reach together (inside concavities, under the object) "
-                  f"a single turn never measures; more poses reach it." if acc.get("scannable_fraction_pct", 100) < 99.5
-                  else "")
+        hidden = ""
+        reach = acc.get("scannable_fraction_pct")
+        if reach is not None and reach < 99.5:
+            n = max(1, len(scans))
+            poses_text = "the pose" if n == 1 else f"any of the {n} poses"
+            if acc["backward_scannable_pct"] >= 99.0:
+                hidden = (f" Almost all of it is surface the camera and the laser cannot reach together in {poses_text} "
+                          f"({100 - reach:.1f} % of the truth: inside concavities, under the object)"
+                          + ("; more poses reach more of it (<code>--poses auto</code>)." if n < 3 else "."))
+            else:
+                hidden = (f" {100 - reach:.1f} % of the truth is out of reach of the camera and the laser together in "
+                          f"{poses_text}; of the reachable surface, {100 - acc['backward_scannable_pct']:.1f} % was lost "
+                          f"in the reconstruction.")
         out.append(f"<b>Missed:</b> {missed['vertices']} of the truth's vertices ({missed['missed_pct']:.1f} %) lie "
                    f"farther than 2 % of L from the result, red on the ground truth in the views below{where}.{hidden}")
     elif missed is not None:
