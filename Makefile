@@ -42,7 +42,7 @@ extension: setup
 clean:
 	rm -rf out dist build .pytest_cache
 
-# The README's tables: Suzanne and the six test meshes (three are +Y up), one pose, on the same
+# docs/accuracy.md's tables: Suzanne and the six test meshes (three are +Y up), one pose, on the same
 # frames (analytic renderer, 400 frames at 1152x648; rendered once, about 4 minutes an object on
 # 2 cores, then reused). `compare`: default vs report-2020; `meshers`: the default with each mesher.
 MESHES := suzanne $(addprefix tests/data/meshes/,bowl_birdBath_ggg.ply bust_demosthenes_lowres.ply@+Y \
@@ -62,7 +62,7 @@ meshers: setup
 bench: setup
 	$(BIN)/turntable-scanner bench --out out/bench --eevee
 
-# The README's multi-pose table: every object scanned with --poses auto (analytic renderer, 400
+# docs/multipose.md's table: every object scanned with --poses auto (analytic renderer, 400
 # frames a pose at 50 % resolution, 960x540), registered from the nominal poses, merged, meshed:
 # the seven meshes above and the procedural objects (core/procedural.py, written to out/objects).
 # Each object's exit code goes to out/poses/NAME/exit_code (3: flagged; the table shows it).
@@ -77,7 +77,7 @@ poses: setup
 		echo $$? > out/poses/$$n/exit_code; done
 	$(BIN)/python tools/poses_table.py out/poses
 
-# The README's capture table (frames a turn x resolution, issue 18): Suzanne and two shared meshes,
+# docs/performance.md's capture table (frames a turn x resolution): Suzanne and two shared meshes,
 # --poses auto, analytic renderer, default preset; 400 frames at each resolution, 200 and 100 from
 # the same frames (reconstruct --image-skip 2/4), 300 at 50 %. Hours on 2 cores; reruns continue.
 # The Eevee column needs out/bench/eevee.json from `make bench` (bench --eevee).

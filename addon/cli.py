@@ -195,7 +195,7 @@ def _frame_range(text: str) -> range:
 
 def _cluster_flags(p):
     """--jobs, --scheduler and TLS: the command's work as tasks (core.distribute); the group."""
-    g = p.add_argument_group("spreading the work over processes and machines (README: Scaling out)")
+    g = p.add_argument_group("spreading the work over processes and machines (docs/scaling-out.md)")
     g.add_argument("--jobs", type=int, default=1, metavar="N",
                    help="run the tasks (chunks of frames, each pose's cloud, each object's merge) with N processes on "
                         "this machine, each its own Blender")
@@ -461,7 +461,7 @@ def _spread(args, objects, batch: bool, out: Path, tasks, no_reconstruct: bool =
         jobs = None
         if args.scheduler.startswith("tcp://") and not args.scheduler[6:].startswith(("127.", "localhost")):
             print("turntable-scanner: warning: a tcp:// scheduler runs the code of anyone who reaches it, unencrypted; "
-                  "keep it on a private network or use tls:// (README: Scaling out)", file=sys.stderr)
+                  "keep it on a private network or use tls:// (docs/scaling-out.md)", file=sys.stderr)
     else:
         backend, jobs = distribute.LocalBackend(args.jobs, _task_prefix()), args.jobs
     dashboard = getattr(backend, "dashboard", None)

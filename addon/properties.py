@@ -44,7 +44,7 @@ FIELDS = {
     "poisson_trim": "reconstruct.poisson_trim", "alpha": "reconstruct.alpha",
     "grid_max_edge": "reconstruct.grid_max_edge", "delaunay_alpha": "reconstruct.delaunay_alpha",
     "lasers": "rig.lasers",
-    # realistic capture (core.sensor_effects; README "Realistic capture")
+    # realistic capture (core.sensor_effects; docs/realistic.md)
     "frame_format": "capture.frame_format", "jpeg_quality": "capture.jpeg_quality",
     "jpeg_subsampling": "capture.jpeg_subsampling", "blur_px": "capture.blur_px",
     "sensor_full_well_e": "capture.sensor_full_well_e", "sensor_read_noise_e": "capture.sensor_read_noise_e",

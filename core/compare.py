@@ -1,4 +1,4 @@
-"""Side-by-side comparison of presets on the same frames (`compare` command, README table).
+"""Side-by-side comparison of presets on the same frames (`compare` command, docs/accuracy.md's tables).
 
 Each object is scanned once (the analytic renderer by default, so the workload is fast and
 reproducible), then reconstructed with every preset from the same frames on disk.

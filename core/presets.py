@@ -25,8 +25,8 @@ SCHEMA = {
         "samples": (int, 1, 4096),
         "laser_off": (bool,),
         "frame_compression": (str, ("deflate", "none")),
-        "poses": (int, 1, 3, ("auto",)),  # scan in 1-3 poses, or "auto" (multi-pose capture: issue 4)
-        # a realistic camera (core.sensor_effects; every one off by default): README "Realistic capture"
+        "poses": (int, 1, 3, ("auto",)),  # scan in 1-3 poses, or "auto" (docs/multipose.md)
+        # a realistic camera (core.sensor_effects; every one off by default): docs/realistic.md
         "frame_format": (str, ("tiff16", "png8", "jpeg")),  # 16-bit linear TIFF, 8-bit sRGB PNG or JPEG
         "jpeg_quality": (int, 1, 100),
         "jpeg_subsampling": (str, ("4:4:4", "4:2:2", "4:2:0")),

@@ -1,4 +1,4 @@
-"""Two renderers of the same rig, compared frame by frame (`compare-renderers`, README table).
+"""Two renderers of the same rig, compared frame by frame (`compare-renderers`, docs/accuracy.md's table).
 
 Given two scan directories with the same geometry and turntable angles (Eevee's frames and the
 analytic renderer's, core.raycast_render), every frame is detected with the same settings and

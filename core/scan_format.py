@@ -2,7 +2,7 @@
 
 A scan directory holds `scan.json` and the frames it lists. Everything is in the turntable frame:
 origin on the turntable axis at the turntable's top surface, +Z up along the axis, metres (or the
-scene's units, stated in `units`). See README "Scan directory format" for every field.
+scene's units, stated in `units`). See docs/formats.md for every field.
 
 Conventions
 - Pixels: continuous image coordinates (u, v) with the origin at the top-left corner of the top-left
@@ -280,8 +280,8 @@ def load_scan(directory) -> Scan:
     path = directory if directory.name == SCAN_JSON or directory.suffix == ".json" else directory / SCAN_JSON
     if not path.exists():
         raise InputError(
-            "no scan.json here: expected a scan directory written by 'scan' (or by hand, see README "
-            "'Scan directory format')", path)
+            "no scan.json here: expected a scan directory written by 'scan' (or by hand, see docs/formats.md "
+            "'Scan directory')", path)
     try:
         data = json.loads(path.read_text())
     except json.JSONDecodeError as exc:

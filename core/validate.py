@@ -2,7 +2,7 @@
 
 Every problem is an InputError (exit 2) or a flag in report.json (`checks`, exit 3) that names the
 file, the field or frame, what was found and what was expected. The policy for each odd input is in
-README "Robustness and exit codes"; in short:
+docs/robustness.md; in short:
 
 - meshes: empty or flat -> error; non-manifold or open -> warning (the scanner images surfaces and the
   evaluation measures point-to-triangle distances, neither needs a closed manifold); more than

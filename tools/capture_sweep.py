@@ -1,4 +1,4 @@
-"""Accuracy against frames a turn and resolution (`make capture-sweep`, issue 18): the table and
+"""Accuracy against frames a turn and resolution (`make capture-sweep`): the table and
 the picture behind the default capture.
 
 Usage:

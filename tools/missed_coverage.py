@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 """Where a multi-pose result misses its scannable surface, and what the clean-up did to the raw
-stripe points there: a picture (README, Multi-pose scanning: the bird bath's foot).
+stripe points there: a picture (docs/multipose.md: the bird bath's foot).
 
     python tools/missed_coverage.py SCAN_DIR RESULT_DIR [--below MM] [--out PNG]
 

@@ -1,4 +1,4 @@
-"""The README's multi-pose table from the report.json files under a directory (`make poses`).
+"""docs/multipose.md's table from the report.json files under a directory (`make poses`).
 
 Usage: python tools/poses_table.py out/poses  -> prints the table and writes out/poses/poses.md
 

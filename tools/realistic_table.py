@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Issue 16 item 4, first measurements: each realistic-capture condition alone and all together,
+"""docs/realistic.md's tables: each realistic-capture condition alone and all together,
 against the clean scan, with the analytic renderer and the default preset's reconstruction.
 
     python tools/realistic_table.py --out out/realistic [--object suzanne] [--up +Z] [--poses auto]

@@ -1,4 +1,4 @@
-"""Measure the two-laser self-calibration (README: Two-laser self-calibration).
+"""Measure the two-laser self-calibration (docs/real-scanners.md: Two-laser self-calibration).
 
 A two-laser analytic scan of an object (`blob`: the tests' smooth asymmetric blob,
 core.self_calibration.blob; `steps`: an asymmetric block of boxes; or a mesh file scaled to

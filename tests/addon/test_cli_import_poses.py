@@ -19,7 +19,7 @@ DATA = Path(__file__).resolve().parents[1] / "data"
 def owl():
     """The owl figurine (tests/data/meshes, GGG, CC BY 4.0) scaled to 0.1 m high: on the tiny
     capture here, an asymmetric block of boxes turned over registered 180 degrees wrong (reported
-    in the README), the owl registers to 0.2 degree."""
+    in docs/real-scanners.md), the owl registers to 0.2 degree."""
     from turntable_scanner.core.mesh_io import TriMesh, set_up_axis
     m = set_up_axis(read_mesh(DATA / "meshes" / "figurine_owl_ggg.ply"), "+Y")
     v = m.vertices - m.vertices.min(axis=0)
@@ -76,7 +76,7 @@ def test_two_captures_imported_together_are_registered_and_merged(two_poses, tmp
           f"({100 * gap['overlap']:.0f} % overlap), forward {report['accuracy']['forward_pct']:.2f}, backward "
           f"{report['accuracy']['backward_pct']:.2f} (simulated poses: {sim['accuracy']['forward_pct']:.2f}, "
           f"{sim['accuracy']['backward_pct']:.2f})")
-    assert gap["overlap"] > 0.2 and gap["gap_median"] < 0.3e-3, gap  # at most 0.3 mm (issue 16's bar for real scans)
+    assert gap["overlap"] > 0.2 and gap["gap_median"] < 0.3e-3, gap  # at most 0.3 mm (the bar for real scans)
     assert p1["gap_to_first"]["gap_median_mm"] < 0.3
     assert len(a) + len(b) == report["points"]["merged"]
     # one surface, not two: as accurate as the simulated multi-pose scan, with the truth's area

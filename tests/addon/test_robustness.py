@@ -1,4 +1,4 @@
-"""Robustness (issue 8): every bad input gives exit 2 or 3 with a message naming the culprit; no
+"""Robustness: every bad input gives exit 2 or 3 with a message naming the culprit; no
 partial output; a killed scan resumes to the same result; the same scan twice is byte-identical;
 a batch keeps going past a failing object.
 

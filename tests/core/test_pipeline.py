@@ -71,7 +71,7 @@ def test_report2020_preset_runs_on_the_same_frames(sphere_scan, tiny_preset):
 @pytest.mark.parametrize("peak", [0.8, 3.0], ids=["unsaturated", "saturated"])
 def test_default_detector_is_within_005_px_of_the_renderers_true_centres(peak):
     """Frames of the analytic renderer (a sphere, noise 2/255, stripe sigma 1 px) against its true
-    sub-pixel stripe centres: the README's detector accuracy numbers come from here."""
+    sub-pixel stripe centres: docs/accuracy.md's detector accuracy numbers come from here."""
     import open3d as o3d
     from turntable_scanner.core.detect import detect, stripe_intensity
     from turntable_scanner.core.mesh_io import TriMesh

@@ -81,7 +81,7 @@ def test_a_wrong_plane_comes_back_and_so_does_the_accuracy(scans, tmp_path):
     acc, ref_acc = fixed["accuracy"], right["accuracy"]
     for key in ("forward_pct", "backward_pct"):
         assert abs(acc[key] - ref_acc[key]) <= 0.2, (key, acc[key], ref_acc[key])
-    # the 2 % of L accuracy hardly sees 1 mm; the mean distance to the truth does (uncorrected: 23 x, README)
+    # the 2 % of L accuracy hardly sees 1 mm; the mean distance to the truth does (uncorrected: 23 x, docs/real-scanners.md)
     assert acc["forward"]["mean_pct_L"] < 1.5 * ref_acc["forward"]["mean_pct_L"]
     html = (tmp_path / "fixed" / "report.html").read_text()
     assert "Two-laser self-calibration (scan_00)" in html and "plane before" in html
