@@ -48,7 +48,8 @@ SOURCE_ITEMS = ["__init__.py", MANIFEST, "addon", "core", "operators", "presets"
 SOURCE_REQUIRED = ["__init__.py", MANIFEST, "addon", "core", "operators", "presets"]
 
 # What the extension imports inside Blender (see core/ and addon/). numpy comes with Blender.
-RUNTIME_REQUIREMENTS = ["scipy", "scikit-image", "tifffile", "imageio", "matplotlib", "pyvista", "opencv-python-headless"]
+RUNTIME_REQUIREMENTS = ["scipy", "scikit-image", "tifffile", "imageio", "matplotlib", "pyvista", "opencv-python-headless",
+                        "plotly"]  # plotly: report.html's 3-D view (Open3D brings it too)
 
 
 # Blender generation -> the CPython it embeds, the Blender versions of its zip (max is exclusive) and
