@@ -224,8 +224,11 @@ def estimate(root, frames: list, pattern: ChessboardPattern, width: int, height:
 
     fits = [laser_plane(root, frames, lid, model.table_pose, pattern, K, dist, width, height, encoding,
                         detect or DETECT, units, progress) for lid in laser_ids]
-    lasers = [Laser(f.laser_id, (cam_to_table @ np.append(f.point_c, 1.0))[:3], cam_to_table[:3, :3] @ f.normal_c)
-              for f in fits]
+    # scan.json's laser point: the plane's point nearest the camera centre, as the FabScanPi and Horus
+    # imports place it (a plane fit knows no light source; the stripe points' centroid, on the board,
+    # would put the "laser" inside the working volume, where shadow and facing tests need it outside)
+    lasers = [Laser(f.laser_id, (cam_to_table @ np.append((f.normal_c @ f.point_c) * f.normal_c, 1.0))[:3],
+                    cam_to_table[:3, :3] @ f.normal_c) for f in fits]
     tt = turntable or Turntable(radius=1.0, height=1.0)
     return CalibrationResult(camera, lasers, Turntable(tt.radius, tt.height), K, dist, views, skipped, axis_c,
                              origin_c, fits, mismatch, reprojection_rms, table_to_cam)
