@@ -474,8 +474,9 @@ def render_html(report: dict, figures: list[tuple[str, str]], missed: dict | Non
                                                     report["timings_s"].items()], ("stage", "seconds")))
     cap = report.get("capture")
     if cap:
-        parts.append("<h2>Capture</h2>" + _table([(k.replace("_", " "), _text(v)) for k, v in cap.items()
-                                                  if not isinstance(v, list)], ("", "value")))
+        parts.append("<h2>Capture</h2>" + _table([(k[:-2].replace("_", " "), _text(v), "s") if k.endswith("_s") else
+                                                  (k.replace("_", " "), _text(v), "") for k, v in cap.items()
+                                                  if not isinstance(v, list)], ("", "value", "unit")))
     parts.append("<h2>Scans</h2>" + _table([(s["dir"], s["frames"], f"{s['image'][0]} x {s['image'][1]}",
                                              _text(s.get("render") or {})) for s in report["scans"]],
                                            ("scan", "frames", "image (px)", "render settings")))
