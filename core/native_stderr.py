@@ -6,11 +6,11 @@ display-less EGL device). They are not errors of the scan, but a terminal that s
 "Error" lines on every successful run teaches users to ignore error lines. C code writes them to
 file descriptor 2 directly, past Python's sys.stderr, so they can only be caught there.
 
-`Window` redirects file descriptor 2 into the debug log (`log_path()`) for a stretch of native
-work; when the stretch ends, every line it caught that is not one of the known ones (`KNOWN_NOISE`)
-is written to the real stderr, in order, so a real error is delayed to the end of the stretch but
-never hidden. Everything caught stays in the log. A process that dies inside the stretch leaves what
-it printed there in the log too.
+`Window` redirects file descriptor 2 into a file for a stretch of native work; when the stretch
+ends, every line it caught that is not one of the known ones (`KNOWN_NOISE`) is written to the real
+stderr, in order, so a real error is delayed to the end of the stretch but never hidden, and
+everything caught is appended to the debug log (`log_path()`). A process that dies inside the
+stretch leaves what it printed in `LOG.PID.tmp` beside the log.
 """
 
 from __future__ import annotations
@@ -61,57 +61,72 @@ class Window:
         self.path = Path(path) if path is not None else None
         self._saved = None
         self._log = None
-        self._start = 0
+        self._tmp = None
 
     @property
     def is_open(self) -> bool:
         return self._saved is not None
 
     def open(self) -> bool:
-        """Start catching; False (and nothing changed) where fd 2 or the log cannot be used."""
+        """Start catching; False (and nothing changed) where fd 2 or the log cannot be used. What is
+        caught goes to a file of this process's own beside the log (`LOG.PID.tmp`: processes that
+        run at once, `--jobs`, each keep their own lines), appended to the log when the window closes."""
         if self.is_open:
             return True
         path = self.path or log_path()
+        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
         try:
-            if path.exists() and path.stat().st_size > LOG_MAX_BYTES:
-                path.unlink()
-            log = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+            catch = os.open(tmp, os.O_RDWR | os.O_CREAT | os.O_TRUNC, 0o644)
         except OSError:
             return False
-        header = (f"--- {time.strftime('%Y-%m-%dT%H:%M:%S')} pid {os.getpid()}: {self.what}\n").encode()
-        os.write(log, header)
-        self._start = os.lseek(log, 0, os.SEEK_END)
         _flush()
         try:
             self._saved = os.dup(self.fd)
         except OSError:
-            os.close(log)
+            os.close(catch)
             return False
-        os.dup2(log, self.fd)
-        self._log, self.path = log, path
+        os.dup2(catch, self.fd)
+        self._log, self.path, self._tmp = catch, path, tmp
         return True
 
     def close(self) -> list[bytes]:
         """Stop catching: fd 2 back, the caught lines that are not known noise written to it (and
-        returned)."""
+        returned), everything caught appended to the log."""
         if not self.is_open:
             return []
         _flush()
         os.dup2(self._saved, self.fd)
         os.close(self._saved)
-        os.close(self._log)
-        self._saved = self._log = None
+        self._saved = None
         try:
-            with open(self.path, "rb") as fh:
-                fh.seek(self._start)
-                caught = fh.read().splitlines(keepends=True)
-        except OSError:
-            return []
-        passed = [line for line in caught if not is_known_noise(line)]
+            os.lseek(self._log, 0, os.SEEK_SET)
+            chunks = []
+            while True:
+                b = os.read(self._log, 1 << 16)
+                if not b:
+                    break
+                chunks.append(b)
+            caught = b"".join(chunks)
+        finally:
+            os.close(self._log)
+            self._log = None
+        passed = [line for line in caught.splitlines(keepends=True) if not is_known_noise(line)]
         if passed:
             data = b"".join(passed)
             os.write(self.fd, data if data.endswith(b"\n") else data + b"\n")
+        self._append_to_log(caught)
         return passed
+
+    def _append_to_log(self, caught: bytes) -> None:
+        header = f"--- {time.strftime('%Y-%m-%dT%H:%M:%S')} pid {os.getpid()}: {self.what}\n".encode()
+        try:
+            if self.path.exists() and self.path.stat().st_size > LOG_MAX_BYTES:
+                self.path.unlink()
+            with open(self.path, "ab") as fh:  # one write: lines of processes closing at once do not interleave
+                fh.write(header + caught + (b"" if caught.endswith(b"\n") or not caught else b"\n"))
+            os.unlink(self._tmp)
+        except OSError:
+            pass  # the caught lines stay in LOG.PID.tmp
 
     def __enter__(self):
         self.open()
