@@ -744,6 +744,9 @@ def _bench(args) -> int:
                                                      progress_stream=sys.stderr)
         eevee["resolutions"] = resolution_timing(preset, percents=(10,) if args.tiny else (30, 50, 60, 100),
                                                  angles=(0.0,) if args.tiny else (0.0, 37.0), progress_stream=sys.stderr)
+        from .eevee_bench import wait_comparison
+        eevee["wait"] = wait_comparison("dense", "default", path, sample=1 if args.tiny else 3,
+                                        progress_stream=sys.stderr)
         eevee["created"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
         args.out.mkdir(parents=True, exist_ok=True)
         write_json_atomic(eevee_json, eevee)

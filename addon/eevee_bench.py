@@ -23,7 +23,7 @@ from . import rig as rigmod
 from .capture import _quiet_stdout, reset_scene
 
 
-def _blender_defaults(scene):
+def _blender_defaults(scene, geo):
     """Every Eevee scene setting and the world probe back to Blender's defaults (RNA defaults)."""
     ee = scene.eevee
     for prop in ee.bl_rna.properties:
@@ -40,61 +40,108 @@ def _blender_defaults(scene):
 
 
 def _set(**eevee):
-    def apply(scene):
+    def apply(scene, geo):
         for k, v in eevee.items():
             if hasattr(scene.eevee, k):
                 setattr(scene.eevee, k, v)
     return apply
 
 
+def _render_set(**render):
+    def apply(scene, geo):
+        for k, v in render.items():
+            setattr(scene.render, k, v)
+    return apply
+
+
 def _chain(*fns):
-    def apply(scene):
+    def apply(scene, geo):
         for f in fns:
-            f(scene)
+            f(scene, geo)
     return apply
 
 
 def _output(fmt):
-    def apply(scene):
+    def apply(scene, geo):
         img = scene.render.image_settings
-        if fmt == "EXR":
-            img.file_format, img.color_depth, img.exr_codec = "OPEN_EXR", "16", "ZIP"
-        elif fmt == "TIFF-NONE":
+        if fmt == "TIFF-NONE":
             img.tiff_codec = "NONE"
-        elif fmt == "PNG":
-            img.file_format, img.color_depth, img.compression = "PNG", "16", 15
     return apply
 
 
 def _probe(res):
-    def apply(scene):
+    def apply(scene, geo):
         if scene.world is not None and hasattr(scene.world, "probe_resolution"):
             scene.world.probe_resolution = res
     return apply
 
 
-# name, description, change applied after configure_render
+def _hard_sheet(scene, geo):
+    """The laser as a hard-edged sheet 3 px thick (the dense preset's), instead of the rig's."""
+    import math
+    for ob in rigmod.laser_objects():
+        ob.data.spot_blend = 0.0
+        ob.scale = (3.0 / (2.0 * geo.camera.fx * math.tan(geo.spot_size_rad / 2.0)), 1.0, 1.0)
+
+
+def _object_border(scene, geo):
+    """The render cropped to where the object can appear: the turntable's working cylinder's
+    outline on the image (rows and columns outside it are left black)."""
+    from ..core.rig_geometry import cylinder_image_box
+    (u0, v0), (u1, v1) = cylinder_image_box(geo)
+    w, h = geo.camera.width, geo.camera.height
+    r = scene.render
+    r.use_border, r.use_crop_to_border = True, False
+    r.border_min_x, r.border_max_x = max(0.0, u0 / w), min(1.0, u1 / w)
+    r.border_min_y, r.border_max_y = max(0.0, 1.0 - v1 / h), min(1.0, 1.0 - v0 / h)
+
+
+NO_WRITE = "no-file-written"
+
+# name, description, change applied after configure_render (the lasers as the rig made them)
 VARIANTS = (
-    ("reference-16-samples", "the rig's configuration at 16 samples: the reference stripe",
+    ("reference-16-samples", "the default preset's configuration at 16 samples: the reference stripe",
      _set(taa_render_samples=16)),
     ("blender-defaults", "before tuning: Blender's Eevee defaults (64 samples, world probe 1024, compositing on)",
      _blender_defaults),
-    ("rig-4-samples", "the rig's configuration (default preset): 4 samples, no raytracing/AO, probe 128, "
-                      "no compositing, TIFF 16 deflate", _set(taa_render_samples=4)),
-    ("rig-1-sample", "as rig-4-samples with 1 sample (demo/quick presets)", _set(taa_render_samples=1)),
-    ("1-sample-shadow-rays-1-steps-1", "1 sample, shadow_ray_count 1, shadow_step_count 1",
-     _set(taa_render_samples=1, shadow_ray_count=1, shadow_step_count=1)),
-    ("1-sample-shadow-res-0.5", "1 sample, shadow_resolution_scale 0.5",
-     _set(taa_render_samples=1, shadow_resolution_scale=0.5)),
-    ("1-sample-probe-1024", "1 sample, world probe_resolution 1024 (Blender's default; the rig uses 128, the least)",
-     _chain(_set(taa_render_samples=1), _probe("1024"))),
-    ("1-sample-no-shadows", "1 sample, use_shadows off (WRONG: the laser lights what the object hides)",
-     _set(taa_render_samples=1, use_shadows=False)),
-    ("1-sample-tiff-uncompressed", "1 sample, TIFF 16 without compression", _chain(_set(taa_render_samples=1),
-                                                                                   _output("TIFF-NONE"))),
-    ("1-sample-exr-half", "1 sample, OpenEXR half float ZIP", _chain(_set(taa_render_samples=1), _output("EXR"))),
-    ("1-sample-png16", "1 sample, PNG 16-bit", _chain(_set(taa_render_samples=1), _output("PNG"))),
+    ("default", "the default preset: 1 sample, smooth laser sheet, shadow pool 16 MB, no raytracing/AO, probe 128, "
+                "no compositing, TIFF 16 deflate", lambda scene, geo: None),
+    ("4-samples", "as default with 4 samples", _set(taa_render_samples=4)),
+    ("shadow-pool-512", "as default with Blender's 512 MB shadow pool", _set(shadow_pool_size="512")),
+    ("hard-edged-sheet", "as default with a hard-edged 3 px sheet (the dense preset's laser)", _hard_sheet),
+    ("hard-edged-sheet-4-samples", "hard-edged 3 px sheet, 4 samples, pool 512 MB (the dense preset)",
+     _chain(_hard_sheet, _set(taa_render_samples=4, shadow_pool_size="512"))),
+    ("shadow-rays-1-steps-1", "as default with shadow_ray_count 1, shadow_step_count 1",
+     _set(shadow_ray_count=1, shadow_step_count=1)),
+    ("shadow-res-0.5", "as default with shadow_resolution_scale 0.5", _set(shadow_resolution_scale=0.5)),
+    ("probe-1024", "as default with world probe_resolution 1024 (Blender's default; the rig uses 128, the least)",
+     _probe("1024")),
+    ("film-filter-0", "as default with the film filter at 0 px", _render_set(filter_size=0.0)),
+    ("border-to-object", "as default, the render cropped to the working cylinder's outline on the image",
+     _object_border),
+    ("no-persistent-data", "as default without persistent data between frames", _render_set(use_persistent_data=False)),
+    ("tiff-uncompressed", "as default, TIFF 16 without compression", _output("TIFF-NONE")),
+    (NO_WRITE, "as default, rendered but no file written (the render alone)", lambda scene, geo: None),
+    ("no-shadows", "as default with use_shadows off (WRONG: the laser lights what the object hides)",
+     _set(use_shadows=False)),
 )
+
+
+def _restore(scene, geo) -> None:
+    """The render configuration and the lasers as the rig made them (a variant changes both)."""
+    for ob, k in zip(rigmod.laser_objects(), range(len(geo.lasers or (geo.laser,)))):
+        ob.data.spot_blend = geo.laser_blend
+        ob.data.spot_size = geo.spot_size_rad
+        ob.scale = (geo.laser_scale_x, geo.laser_scale_y, 1.0)
+    r = scene.render
+    r.use_border = False
+    r.filter_size = 1.5
+    ee = scene.eevee
+    for k in ("shadow_ray_count", "shadow_step_count", "shadow_resolution_scale"):
+        if hasattr(ee, k):
+            setattr(ee, k, ee.bl_rna.properties[k].default)
+    if scene.world is not None and hasattr(scene.world, "probe_resolution"):
+        scene.world.probe_resolution = "128"
 
 
 def _suzanne_rig(preset: dict):
@@ -105,14 +152,18 @@ def _suzanne_rig(preset: dict):
     return scene, rigmod.create_rig(scene, ob, preset), preset
 
 
-def _render(scene, angle: float, path: Path) -> float:
-    """Render the turntable at `angle` to `path`; the seconds it took (render and write)."""
+def _render(scene, angle: float, path: Path, write: bool = True) -> float:
+    """Render the turntable at `angle` to `path`; the seconds it took (render and write). Without
+    `write`, the render is saved from Blender's Render Result after the clock stops."""
     rigmod.set_turntable_angle(angle)
     scene.render.filepath = str(path)
     t0 = time.perf_counter()
     with _quiet_stdout():
-        bpy.ops.render.render(write_still=True, scene=scene.name)
-    return time.perf_counter() - t0
+        bpy.ops.render.render(write_still=write, scene=scene.name)
+    seconds = time.perf_counter() - t0
+    if not write:
+        bpy.data.images["Render Result"].save_render(str(path), scene=scene)
+    return seconds
 
 
 def eevee_timing(preset: dict, angles=(0.0, 37.0, 74.0, 111.0), variants=VARIANTS, progress_stream=None) -> dict:
@@ -125,8 +176,9 @@ def eevee_timing(preset: dict, angles=(0.0, 37.0, 74.0, 111.0), variants=VARIANT
     with tempfile.TemporaryDirectory() as tmp:
         for name, description, change in variants:
             rigmod.configure_render(scene, preset, w, h)
+            _restore(scene, geo)
             try:
-                change(scene)
+                change(scene, geo)
             except (TypeError, AttributeError, ValueError) as exc:  # a setting this Blender lacks
                 out.append({"name": name, "description": description, "error": str(exc)})
                 continue
@@ -134,7 +186,7 @@ def eevee_timing(preset: dict, angles=(0.0, 37.0, 74.0, 111.0), variants=VARIANT
             times, stripes = [], []
             for i, angle in enumerate((angles[0], *angles)):  # the first render warms up and is not timed
                 path = Path(tmp) / f"{name}_{i}{ext}"
-                seconds = _render(scene, angle, path)
+                seconds = _render(scene, angle, path, write=name != NO_WRITE)
                 if i:
                     times.append(seconds)
                     stripes.append(detect_frame(_load(path, w, h), settings))
@@ -147,8 +199,10 @@ def eevee_timing(preset: dict, angles=(0.0, 37.0, 74.0, 111.0), variants=VARIANT
             out.append(entry)
             if progress_stream is not None:
                 print(f"eevee {name}: {entry['seconds_per_frame']:.2f} s/frame", file=progress_stream, flush=True)
+    _restore(scene, geo)
     rigmod.set_turntable_angle(0.0)
-    return {"image": [w, h], "angles": list(angles), "blender": bpy.app.version_string, "variants": out}
+    return {"image": [w, h], "angles": list(angles), "blender": bpy.app.version_string, "device": render_device(),
+            "variants": out}
 
 
 def _load(path: Path, w: int, h: int):
@@ -290,3 +344,90 @@ def resolution_timing(preset: dict, percents=(30, 50, 60, 100), angles=(0.0, 37.
     rigmod.set_turntable_angle(0.0)
     return {"blender": bpy.app.version_string, "samples": int(cap.get("samples", 4)), "first_frame_s": round(first, 3),
             "resolutions": out}
+
+
+def render_device() -> str:
+    """The GPU (or software renderer) Blender's OpenGL draws with, as its driver names it, e.g.
+    'llvmpipe (LLVM 15.0.6, 256 bits)' for Mesa's software OpenGL or the card's name. Blender
+    picks the machine's GPU by itself where one is set up (EGL): nothing to change."""
+    try:
+        import gpu
+        return f"{gpu.platform.renderer_get()} ({gpu.platform.vendor_get()})"
+    except (ImportError, SystemError, RuntimeError, AttributeError) as exc:  # no GPU context yet
+        return f"unknown ({exc})"
+
+
+def scan_wait(preset_name: str, mesh_spec: str = "suzanne", sample: int = 3, progress_stream=None) -> dict:
+    """The render a user waits for, scanning `mesh_spec` with `preset_name` in a fresh Blender
+    process (the CLI's `scan`, one process): `sample` frames of each pose are rendered at the
+    preset's angles (steps spread over the turn), and the wait is the process's shader compilation
+    (its first frame less that pose's median frame) plus, for each pose, its frames times its
+    median seconds a frame. Run in a child process, so each preset pays its own compilation as a
+    scan does."""
+    import json
+    import subprocess
+    import sys
+    with tempfile.TemporaryDirectory() as tmp:
+        result = Path(tmp) / "wait.json"
+        cmd = [sys.executable, "-m", "turntable_scanner.addon.eevee_bench", preset_name, mesh_spec, str(sample),
+               str(Path(tmp) / "scan"), str(result)]
+        proc = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        if proc.returncode != 0 or not result.exists():
+            raise RuntimeError(f"the wait of preset {preset_name!r} was not measured (exit {proc.returncode}):\n"
+                               + proc.stdout[-2000:])
+        out = json.loads(result.read_text())
+    if progress_stream is not None:
+        print(f"eevee wait {preset_name}: {out['frames']} frames x {out['seconds_per_frame']:.2f} s "
+              f"+ {out['shader_compile_s']:.1f} s compilation = {out['render_s']:.0f} s", file=progress_stream, flush=True)
+    return out
+
+
+def _scan_wait_child(preset_name: str, mesh_spec: str, sample: int, out_dir: str, result: str) -> None:
+    import json
+    from ..core.presets import load_preset
+    from ..core.scan_format import write_json_atomic
+    from .capture import CHUNK_DIR, scan_file
+    preset = load_preset(preset_name)
+    cap = preset["capture"]
+    frames = int(cap.get("frames", 400))
+    steps = range(0, frames, max(1, frames // max(1, int(sample))))
+    t0 = time.perf_counter()
+    done = scan_file(mesh_spec, out_dir, preset, reconstruct=False, steps=steps)
+    wall = time.perf_counter() - t0
+    poses = []
+    for d in done["scan_dirs"]:
+        secs = [s for p in sorted((Path(d) / CHUNK_DIR).glob("steps_*.json"))
+                for s in json.loads(p.read_text())["render_seconds"]]
+        poses.append(secs)
+    first = poses[0][0]
+    per_pose = [float(np.median(s[1:] if len(s) > 1 else s)) for s in poses]
+    compile_s = max(0.0, first - per_pose[0])
+    render = compile_s + sum(frames * s for s in per_pose)
+    write_json_atomic(Path(result), {
+        "preset": preset["name"], "object": mesh_spec, "poses": len(poses), "frames_per_pose": frames,
+        "frames": frames * len(poses), "image": list(_image(preset)), "samples": int(cap.get("samples", 4)),
+        "engine": cap.get("engine", "eevee"), "sampled_frames_per_pose": len(steps),
+        "seconds_per_frame_by_pose": [round(s, 3) for s in per_pose],
+        "seconds_per_frame": round(float(np.mean(per_pose)), 3), "first_frame_s": round(first, 3),
+        "shader_compile_s": round(compile_s, 2), "render_s": round(render, 1), "sampling_wall_s": round(wall, 1),
+        "device": render_device(), "blender": bpy.app.version_string})
+
+
+def _image(preset: dict):
+    from ..core.rig_geometry import image_size
+    return image_size(preset)
+
+
+def wait_comparison(before: str = "dense", after: str = "default", mesh_spec: str = "suzanne", sample: int = 3,
+                    progress_stream=None) -> dict:
+    """Both presets' render wait (scan_wait), measured one after the other on the same machine,
+    and their ratio `wait_ratio` (before / after)."""
+    b = scan_wait(before, mesh_spec, sample, progress_stream)
+    a = scan_wait(after, mesh_spec, sample, progress_stream)
+    return {"before": b, "after": a, "wait_ratio": round(b["render_s"] / a["render_s"], 2) if a["render_s"] else None,
+            "created": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+
+
+if __name__ == "__main__":
+    import sys
+    _scan_wait_child(sys.argv[1], sys.argv[2], int(sys.argv[3]), sys.argv[4], sys.argv[5])

@@ -222,13 +222,13 @@ def apply_rig(scene, ob: bpy.types.Object, preset: dict) -> RigGeometry:
         light.color = la.color
         light.energy = geo.laser_power_w
         light.spot_size = geo.spot_size_rad
-        light.spot_blend = 0.0
+        light.spot_blend = geo.laser_blend
         light.shadow_soft_size = 0.0
         light.use_shadow = True
         laser = bpy.data.objects.get(name) or bpy.data.objects.new(name, light)
         _link(coll, laser)
         laser.matrix_world = Matrix(lm.tolist())
-        laser.scale = (geo.laser_scale_x, 1.0, 1.0)
+        laser.scale = (geo.laser_scale_x, geo.laser_scale_y, 1.0)
         laser["laser_id"] = int(la.id)
         _laser_sheet(coll, laser, geo, float(np.linalg.norm(la.point - np.array([0.0, 0.0, height / 2]))),
                      LASER_SHEET if k == 0 else f"{LASER_SHEET} {k + 1}")
@@ -346,9 +346,10 @@ def _laser_sheet(coll, laser, geo: RigGeometry, reach: float, name: str = LASER_
         me.materials.append(mat)
     sheet = bpy.data.objects.get(name) or bpy.data.objects.new(name, me)
     _link(coll, sheet)
-    sheet.parent = laser  # the sheet lies in the light's YZ plane: the light's thin X scale leaves it be
+    sheet.parent = laser
     sheet.matrix_parent_inverse = Matrix.Identity(4)
-    sheet.matrix_basis = Matrix.Identity(4)
+    # the sheet lies in the light's YZ plane: the thin X scale leaves it be, the fan's spread along Y is undone
+    sheet.matrix_basis = Matrix.Diagonal((1.0, 1.0 / geo.laser_scale_y, 1.0, 1.0))
     sheet.hide_render = True
     sheet.hide_select = True
     sheet.display_type = "SOLID"
@@ -358,6 +359,12 @@ def _laser_sheet(coll, laser, geo: RigGeometry, reach: float, name: str = LASER_
         if hasattr(sheet, attr):
             setattr(sheet, attr, False)
     return sheet
+
+
+# Eevee's shadow atlas sizes (MB). The rig's shadows are one laser's view of one object: the
+# smallest pool holds them (the same stripe, pixel for pixel), and Blender's default 512 MB pool
+# costs about 0.4 s of CPU a frame more on software OpenGL (docs/performance.md, Eevee).
+SHADOW_POOLS_MB = (16, 32, 64, 128, 256, 512, 1024)
 
 
 def configure_render(scene, preset: dict, w: int, h: int) -> None:
@@ -388,7 +395,8 @@ def configure_render(scene, preset: dict, w: int, h: int) -> None:
         ee = scene.eevee
         ee.taa_render_samples = samples
         for attr, value in (("use_raytracing", False), ("use_gtao", False), ("use_bloom", False),
-                            ("use_ssr", False), ("use_shadows", True), ("use_volumetric_shadows", False)):
+                            ("use_ssr", False), ("use_shadows", True), ("use_volumetric_shadows", False),
+                            ("shadow_pool_size", _pool(cap.get("shadow_pool_mb", 16)))):
             if hasattr(ee, attr):
                 setattr(ee, attr, value)
     else:
@@ -398,6 +406,11 @@ def configure_render(scene, preset: dict, w: int, h: int) -> None:
         cy.max_bounces = 0  # direct light only: the stripe, not its inter-reflections
         cy.device = "CPU"
         cy.use_adaptive_sampling = False
+
+
+def _pool(mb: int) -> str:
+    """Eevee's shadow pool enum: the smallest size of at least `mb` MB."""
+    return str(next((p for p in SHADOW_POOLS_MB if p >= int(mb)), SHADOW_POOLS_MB[-1]))
 
 
 def set_turntable_angle(angle_deg: float) -> None:

@@ -224,22 +224,17 @@ REPORT_2020_PUBLISHED = {"cpu": "Intel i7-2600K", "cores": 4, "seconds_per_pose"
 
 def user_wait(default: dict | None, eevee: dict | None, workload: dict) -> dict | None:
     """What a user waits for, scanning the workload's object in Blender with the default preset:
-    the render (Eevee's seconds per frame at the rig's settings, from `bench --eevee`, times the
-    frames, plus the first frame's shader compilation, paid once per process), the reconstruction
-    and the evaluation (this run's default preset). None without Eevee's timing or the default."""
-    if default is None or not eevee:
+    the render (the default preset's Eevee wait measured by `bench --eevee`: its frames times
+    their seconds a frame, plus the shader compilation paid once per process), the reconstruction
+    and the evaluation (this run's default preset). None without Eevee's wait or the default."""
+    wait = (eevee or {}).get("wait", {}).get("after")
+    if default is None or not wait:
         return None
-    rig = next((v for v in eevee.get("variants", []) if v.get("name") == "rig-4-samples" and "seconds_per_frame" in v), None)
-    if rig is None:
-        return None
-    frames = int(workload["poses"]) * int(workload["frames"])
-    first = (eevee.get("resolutions") or {}).get("first_frame_s")
-    compile_s = max(0.0, first - rig["seconds_per_frame"]) if first is not None else None
-    render = rig["seconds_per_frame"] * frames + (compile_s or 0.0)
+    frames, compile_s, render = wait["frames"], wait["shader_compile_s"], wait["render_s"]
     evaluate_s = default["stages_s"].get("evaluate", 0.0)
     total = render + default["reconstruct_s"] + evaluate_s
-    return {"frames": frames, "eevee_seconds_per_frame": rig["seconds_per_frame"], "eevee_image": eevee.get("image"),
-            "shader_compile_s": None if compile_s is None else round(compile_s, 2), "render_s": round(render, 1),
+    return {"frames": frames, "eevee_seconds_per_frame": wait["seconds_per_frame"], "eevee_image": wait["image"],
+            "shader_compile_s": compile_s, "render_s": render,
             "reconstruct_s": default["reconstruct_s"], "evaluate_s": evaluate_s, "total_s": round(total, 1),
             "render_share_pct": round(100.0 * render / total, 2) if total else None}
 
@@ -261,12 +256,24 @@ def markdown(bench: dict) -> str:
               f"In-process cost per frame (detect + triangulate, frame in memory): mean {f['mean_ms']} ms, "
               f"detection p95 {f['detect_p95_ms']} ms, over {f['frames']} frames",
               f"evaluate: {e['mesh_vertices']} vertices vs {e['truth_faces']} faces in {e['seconds']} s"]
+    wait = (bench.get("eevee") or {}).get("wait")
+    if wait:
+        lines += ["", f"The render a user waits for, a scan of {wait['after']['object']} in one Blender process "
+                  f"(on {wait['after']['device']}):", "",
+                  "| preset | poses x frames | image | samples | s/frame (each pose) | shader compilation s | render s |",
+                  "|---|---|---|---|---|---|---|"]
+        for k in ("before", "after"):
+            x = wait[k]
+            lines.append(f"| {x['preset']} | {x['poses']} x {x['frames_per_pose']} | {x['image'][0]}x{x['image'][1]} | "
+                         f"{x['samples']} | {' / '.join(f'{s:.2f}' for s in x['seconds_per_frame_by_pose'])} | "
+                         f"{x['shader_compile_s']:.1f} | {x['render_s']:.0f} |")
+        lines += ["", f"wait_ratio ({wait['before']['preset']} / {wait['after']['preset']}): {wait['wait_ratio']}"]
     u = bench.get("user_wait")
     if u:
         pub = bench["report_2020_published"]
         lines += ["", f"What a user waits for, a default {w['poses']}-pose scan of {w['object']} ({u['frames']} frames):",
                   "", "| stage | seconds |", "|---|---|",
-                  f"| render: {u['frames']} x {u['eevee_seconds_per_frame']:.2f} s (Eevee, rig settings)"
+                  f"| render: {u['frames']} x {u['eevee_seconds_per_frame']:.2f} s (Eevee, default preset)"
                   f" + shader compilation {_num(u['shader_compile_s'], 1)} s once | {u['render_s']:.0f} |",
                   f"| reconstruction (default preset) | {u['reconstruct_s']:.1f} |", f"| evaluation | {u['evaluate_s']:.2f} |",
                   f"| total | {u['total_s']:.0f} ({u['render_share_pct']:.1f} % render) |", "",

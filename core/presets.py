@@ -24,6 +24,7 @@ SCHEMA = {
         "engine": (str, ("eevee", "cycles", "raycast")),
         "samples": (int, 1, 4096),
         "laser_off": (bool,),
+        "shadow_pool_mb": (int, 16, 1024),  # Eevee's shadow atlas (16, 32, ... 1024 MB; default 16)
         "frame_compression": (str, ("deflate", "none")),
         "poses": (int, 1, 3, ("auto",)),  # scan in 1-3 poses, or "auto" (docs/multipose.md)
         # a realistic camera (core.sensor_effects; every one off by default): docs/realistic.md
@@ -59,6 +60,7 @@ SCHEMA = {
         "camera_elevation_deg": (float, -30.0, 80.0),
         "margin": (float, 1.0, 5.0),
         "stripe_width_px": (float, 0.5, 50.0),
+        "laser_profile_blend": (float, 0.0, 1.0),  # Eevee/Cycles: 0 a hard-edged sheet, 1 smooth across it
         "laser_irradiance": (float, 0.01, 1000.0),
         "ambient": (float, 0.0, 10.0),
         "albedo": (float, 0.01, 1.0),

@@ -39,6 +39,9 @@ def place_on_turntable(mesh: TriMesh) -> tuple[TriMesh, float, float]:
 
 
 UP = np.array([0.0, 0.0, 1.0])
+# the spot's spread along the fan when its profile is smooth: the fan's ends (under 0.6 of the
+# cone's half-width) keep over 99.9 % of the sheet's peak
+SHEET_SPREAD = 10.0
 
 
 @dataclass(frozen=True)
@@ -55,6 +58,10 @@ class RigGeometry:
     turntable_disc_radius: float
     lasers: tuple = ()  # every laser of the rig (laser 0 first)
     laser_matrices: tuple = ()  # the 4x4 light matrix of each laser in `lasers` (laser_matrix first)
+    # the spot's scale along its local Y (the fan): > 1 spreads the cone along the sheet, so the
+    # profile across the sheet is the same from the fan's middle to its ends
+    laser_scale_y: float = 1.0
+    laser_blend: float = 0.0  # Blender's spot blend: 0 a hard-edged sheet, 1 a smooth profile across it
 
 
 def look_at_cv(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
@@ -101,6 +108,13 @@ def build_rig(radius: float, height: float, image_w: int, image_h: int, rig: dic
     corners = [np.array([0, 0, z]) + s * radius * horiz for z in (0.0, height) for s in (-1, 1)]
     half = max(math.acos(np.clip(np.dot((c - lpos) / np.linalg.norm(c - lpos), shine), -1, 1)) for c in corners)
     spot = min(2.0 * half * 1.15, math.radians(175.0))
+    blend = float(rig.get("laser_profile_blend", 0.0))
+    scale_y = 1.0
+    if blend > 0.0:
+        # A smooth profile fades from the cone's axis to its edge in every direction, so along the
+        # fan too: spreading the cone along the sheet (local Y) keeps the whole fan at full
+        # intensity while the thin direction (local X) carries the profile.
+        scale_y = SHEET_SPREAD
     # Sheet thickness at the object = stripe_width_px image pixels: 2 d tan(spot/2) sx = w_px d / fx.
     scale_x = float(rig.get("stripe_width_px", 3.0)) / (2.0 * fx * math.tan(spot / 2.0))
     # A Blender spot of power P gives a Lambertian surface of albedo rho a radiance of
@@ -116,7 +130,7 @@ def build_rig(radius: float, height: float, image_w: int, image_h: int, rig: dic
     tmargin = float(rig.get("turntable_margin", 1.3))
     turntable = Turntable(radius=radius * tmargin, height=height * tmargin)
     return RigGeometry(camera, laser, turntable, lm, spot, scale_x, power, focal, sensor, radius * tmargin, lasers,
-                       matrices)
+                       matrices, scale_y, blend)
 
 
 def _light_matrix(lpos: np.ndarray, lx: np.ndarray, shine: np.ndarray) -> np.ndarray:
@@ -138,3 +152,15 @@ def _laser_at(eye: np.ndarray, centre: np.ndarray, angle_rad: float):
     shine = (centre - lpos) / np.linalg.norm(centre - lpos)
     lx = np.cross(shine, UP)
     return lpos, lx / np.linalg.norm(lx), shine
+
+
+def cylinder_image_box(geo: RigGeometry, samples: int = 64) -> tuple[tuple[float, float], tuple[float, float]]:
+    """The pixel box ((u0, v0), (u1, v1)) that the turntable's working cylinder covers on the image:
+    where the object can appear, whatever the turntable's angle."""
+    from .triangulate import project
+    tt = geo.turntable
+    a = np.linspace(0.0, 2.0 * math.pi, samples, endpoint=False)
+    ring = np.stack([tt.radius * np.cos(a), tt.radius * np.sin(a), np.zeros_like(a)], 1)
+    pts = np.vstack([ring, ring + np.array([0.0, 0.0, tt.height])]) + tt.center
+    uv = project(pts, geo.camera)
+    return (float(uv[:, 0].min()), float(uv[:, 1].min())), (float(uv[:, 0].max()), float(uv[:, 1].max()))

@@ -17,17 +17,30 @@ def _bench(eevee):
                                "report_2020_published": REPORT_2020_PUBLISHED}
 
 
-def test_user_wait_is_render_plus_shader_compilation_once_plus_reconstruction_and_evaluation():
-    eevee = {"image": [1152, 648], "variants": [{"name": "rig-4-samples", "seconds_per_frame": 5.0, "description": "d"}],
-             "resolutions": {"samples": 4, "first_frame_s": 40.0,
-                             "resolutions": [{"resolution_pct": 60, "image": [1152, 648], "seconds_per_frame": 5.0}]}}
+def _wait(preset, frames, per_frame, compile_s, samples):
+    return {"preset": preset, "object": "suzanne", "poses": 3, "frames_per_pose": frames, "frames": 3 * frames,
+            "image": [960, 540], "samples": samples, "seconds_per_frame_by_pose": [per_frame] * 3,
+            "seconds_per_frame": per_frame, "shader_compile_s": compile_s,
+            "render_s": round(compile_s + 3 * frames * per_frame, 1), "device": "llvmpipe (Mesa)"}
+
+
+def test_user_wait_is_the_default_presets_measured_render_plus_reconstruction_and_evaluation():
+    wait = {"before": _wait("dense", 400, 4.0, 15.0, 4), "after": _wait("default", 200, 1.0, 15.0, 1),
+            "wait_ratio": round((15.0 + 4800.0) / (15.0 + 600.0), 2)}
+    eevee = {"image": [1152, 648], "variants": [{"name": "default", "seconds_per_frame": 1.0, "description": "d"}],
+             "resolutions": {"samples": 1, "first_frame_s": 16.0,
+                             "resolutions": [{"resolution_pct": 60, "image": [1152, 648], "seconds_per_frame": 1.2}]},
+             "wait": wait}
     default, workload, bench = _bench(eevee)
     u = bench["user_wait"]
-    assert u["frames"] == 1200 and u["shader_compile_s"] == 35.0
-    assert u["render_s"] == 1200 * 5.0 + 35.0 and u["total_s"] == round(6035.0 + 20.0 + 0.5, 1)
-    assert 99 < u["render_share_pct"] < 100
+    assert u["frames"] == 600 and u["shader_compile_s"] == 15.0 and u["eevee_seconds_per_frame"] == 1.0
+    assert u["render_s"] == 615.0 and u["total_s"] == round(615.0 + 20.0 + 0.5, 1)
+    assert 96 < u["render_share_pct"] < 97
     md = markdown(bench)
-    assert "shader compilation 35.0 s once" in md and "for ONE pose (Suzanne 101.0 s)" in md and "| 60 | 1152x648 | 5.00 |" in md
+    assert "shader compilation 15.0 s once" in md and "for ONE pose (Suzanne 101.0 s)" in md and "| 60 | 1152x648 | 1.20 |" in md
+    assert "| dense | 3 x 400 | 960x540 | 4 | 4.00 / 4.00 / 4.00 | 15.0 | 4815 |" in md
+    assert "| default | 3 x 200 | 960x540 | 1 | 1.00 / 1.00 / 1.00 | 15.0 | 615 |" in md
+    assert "wait_ratio (dense / default): 7.83" in md and "llvmpipe" in md
 
 
 def test_without_eevee_timing_there_is_no_user_wait():
