@@ -151,7 +151,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="evaluate timing: mesh vertices and ground-truth faces (default 200000 100000)")
     b.add_argument("--rounds", type=int, default=None,
                    help="time the presets in turn this many times; the medians are reported (default 3, --tiny 1)")
-    b.add_argument("--eevee", action="store_true", help="also time Eevee per frame, setting by setting (minutes)")
+    b.add_argument("--eevee", action="store_true",
+                   help="also time Eevee: per frame setting by setting, and the render wait of the dense and default "
+                        "presets (minutes)")
+    b.add_argument("--eevee-only", action="store_true",
+                   help="time Eevee alone (as --eevee) into OUT/eevee.json, without the reconstruction workload; "
+                        "a later bench reuses it")
     b.add_argument("--tiny", action="store_true",
                    help="a tiny workload (2 poses x 24 frames at 10 %%, evaluate 20k/10k) to check the bench works")
 
@@ -732,24 +737,17 @@ def _bench(args) -> int:
     path, _, up = args.object.partition("@")
     spec = workload_spec(args.frames, args.poses, args.resolution, object_name=_object_name(path))
     eevee, eevee_json = None, args.out / "eevee.json"
-    if args.eevee:
-        from ..core.presets import load_preset, with_overrides
+    if args.eevee or args.eevee_only:
         from ..core.scan_format import write_json_atomic
-        from .eevee_bench import FORMATS, VARIANTS, eevee_timing, frame_format_timing, resolution_timing
-        preset = with_overrides(load_preset("default"), **{"capture.resolution_percent": args.resolution})
-        eevee = eevee_timing(preset, angles=(0.0, 40.0) if args.tiny else (0.0, 37.0),
-                             variants=VARIANTS[:3] if args.tiny else VARIANTS, progress_stream=sys.stderr)
-        eevee["frame_formats"] = frame_format_timing(preset, angles=(0.0,) if args.tiny else (0.0, 37.0),
-                                                     formats=FORMATS[:2] if args.tiny else FORMATS,
-                                                     progress_stream=sys.stderr)
-        eevee["resolutions"] = resolution_timing(preset, percents=(10,) if args.tiny else (30, 50, 60, 100),
-                                                 angles=(0.0,) if args.tiny else (0.0, 37.0), progress_stream=sys.stderr)
-        from .eevee_bench import wait_comparison
-        eevee["wait"] = wait_comparison("dense", "default", path, sample=1 if args.tiny else 3,
-                                        progress_stream=sys.stderr)
-        eevee["created"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+        from .eevee_bench import eevee_account
+        eevee = eevee_account(path, tiny=args.tiny, progress_stream=sys.stderr)
         args.out.mkdir(parents=True, exist_ok=True)
         write_json_atomic(eevee_json, eevee)
+        if args.eevee_only:
+            from ..core.bench import eevee_markdown
+            print(eevee_markdown(eevee))
+            print(f"Written {eevee_json}")
+            return EXIT_OK
     elif eevee_json.exists():  # Eevee's timing from an earlier `bench --eevee` (it takes minutes)
         eevee = json.loads(eevee_json.read_text())
     bench = run_bench(load_trimesh(path, up or "+Z"), args.out, spec, presets=args.presets,

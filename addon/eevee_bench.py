@@ -152,6 +152,14 @@ def _suzanne_rig(preset: dict):
     return scene, rigmod.create_rig(scene, ob, preset), preset
 
 
+def _cpu_seconds() -> float:
+    """CPU seconds this process has used, every thread (Blender's render threads with it): on a
+    shared machine a render's CPU varies less than its wall time."""
+    import resource
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
 def _render(scene, angle: float, path: Path, write: bool = True) -> float:
     """Render the turntable at `angle` to `path`; the seconds it took (render and write). Without
     `write`, the render is saved from Blender's Render Result after the clock stops."""
@@ -183,14 +191,17 @@ def eevee_timing(preset: dict, angles=(0.0, 37.0, 74.0, 111.0), variants=VARIANT
                 out.append({"name": name, "description": description, "error": str(exc)})
                 continue
             ext = {"OPEN_EXR": ".exr", "PNG": ".png"}.get(scene.render.image_settings.file_format, ".tif")
-            times, stripes = [], []
+            times, cpu, stripes = [], [], []
             for i, angle in enumerate((angles[0], *angles)):  # the first render warms up and is not timed
                 path = Path(tmp) / f"{name}_{i}{ext}"
+                c0 = _cpu_seconds()
                 seconds = _render(scene, angle, path, write=name != NO_WRITE)
                 if i:
                     times.append(seconds)
+                    cpu.append(_cpu_seconds() - c0)
                     stripes.append(detect_frame(_load(path, w, h), settings))
             entry = {"name": name, "description": description, "seconds_per_frame": round(float(np.mean(times)), 3),
+                     "cpu_seconds_per_frame": round(float(np.mean(cpu)), 3),
                      "samples": int(scene.eevee.taa_render_samples), "points": int(sum(len(s) for s in stripes))}
             if reference is None:
                 reference = stripes
@@ -426,6 +437,28 @@ def wait_comparison(before: str = "dense", after: str = "default", mesh_spec: st
     a = scan_wait(after, mesh_spec, sample, progress_stream)
     return {"before": b, "after": a, "wait_ratio": round(b["render_s"] / a["render_s"], 2) if a["render_s"] else None,
             "created": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+
+
+def eevee_account(mesh_spec: str = "suzanne", tiny: bool = False, progress_stream=None) -> dict:
+    """Everything `bench --eevee` measures of Eevee with the default preset: seconds a frame
+    setting by setting (with each one's stripe against the 16-sample reference), the frame formats,
+    the resolutions, and the render wait of a scan of `mesh_spec` with the dense and the default
+    presets (wait_comparison). `tiny`: at 10 % and a few settings, to check it works."""
+    from ..core.presets import load_preset, with_overrides
+    preset = load_preset("default")
+    if tiny:
+        preset = with_overrides(preset, **{"capture.resolution_percent": 10})
+    angles = (0.0, 40.0) if tiny else (0.0, 37.0, 74.0)
+    eevee = eevee_timing(preset, angles=angles, variants=VARIANTS[:3] if tiny else VARIANTS,
+                         progress_stream=progress_stream)
+    eevee["frame_formats"] = frame_format_timing(preset, angles=(0.0,) if tiny else (0.0, 37.0),
+                                                 formats=FORMATS[:2] if tiny else FORMATS, progress_stream=progress_stream)
+    eevee["resolutions"] = resolution_timing(preset, percents=(10,) if tiny else (30, 50, 60, 100),
+                                             angles=(0.0,) if tiny else (0.0, 37.0), progress_stream=progress_stream)
+    eevee["wait"] = wait_comparison("dense", "default", mesh_spec, sample=1 if tiny else 3,
+                                    progress_stream=progress_stream)
+    eevee["created"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+    return eevee
 
 
 if __name__ == "__main__":

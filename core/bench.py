@@ -256,18 +256,6 @@ def markdown(bench: dict) -> str:
               f"In-process cost per frame (detect + triangulate, frame in memory): mean {f['mean_ms']} ms, "
               f"detection p95 {f['detect_p95_ms']} ms, over {f['frames']} frames",
               f"evaluate: {e['mesh_vertices']} vertices vs {e['truth_faces']} faces in {e['seconds']} s"]
-    wait = (bench.get("eevee") or {}).get("wait")
-    if wait:
-        lines += ["", f"The render a user waits for, a scan of {wait['after']['object']} in one Blender process "
-                  f"(on {wait['after']['device']}):", "",
-                  "| preset | poses x frames | image | samples | s/frame (each pose) | shader compilation s | render s |",
-                  "|---|---|---|---|---|---|---|"]
-        for k in ("before", "after"):
-            x = wait[k]
-            lines.append(f"| {x['preset']} | {x['poses']} x {x['frames_per_pose']} | {x['image'][0]}x{x['image'][1]} | "
-                         f"{x['samples']} | {' / '.join(f'{s:.2f}' for s in x['seconds_per_frame_by_pose'])} | "
-                         f"{x['shader_compile_s']:.1f} | {x['render_s']:.0f} |")
-        lines += ["", f"wait_ratio ({wait['before']['preset']} / {wait['after']['preset']}): {wait['wait_ratio']}"]
     u = bench.get("user_wait")
     if u:
         pub = bench["report_2020_published"]
@@ -282,23 +270,44 @@ def markdown(bench: dict) -> str:
                   f"reconstruction only; here {bench['presets'][0]['reconstruct_s']:.1f} s for {w['poses']} poses on "
                   f"{m['cores']} cores ({bench['presets'][0]['reconstruct_s'] / max(1, w['poses']):.1f} s a pose)."]
     if bench.get("eevee"):
-        lines += ["", "Eevee seconds per frame at {}x{} (first frame excluded):".format(*bench["eevee"]["image"]), "",
-                  "| settings | s/frame | stripe vs reference (px RMS) | rows with a stripe in only one (%) | changes |",
-                  "|---|---|---|---|---|"]
-        for v in bench["eevee"]["variants"]:
+        lines += ["", eevee_markdown(bench["eevee"])]
+    return "\n".join(lines) + "\n"
+
+
+def eevee_markdown(eevee: dict) -> str:
+    """The Eevee part of bench.md (what `bench --eevee` and `bench --eevee-only` measured)."""
+    lines = []
+    wait = eevee.get("wait")
+    if wait:
+        lines += ["", f"The render a user waits for, a scan of {wait['after']['object']} in one Blender process "
+                  f"(on {wait['after']['device']}):", "",
+                  "| preset | poses x frames | image | samples | s/frame (each pose) | shader compilation s | render s |",
+                  "|---|---|---|---|---|---|---|"]
+        for k in ("before", "after"):
+            x = wait[k]
+            lines.append(f"| {x['preset']} | {x['poses']} x {x['frames_per_pose']} | {x['image'][0]}x{x['image'][1]} | "
+                         f"{x['samples']} | {' / '.join(f'{s:.2f}' for s in x['seconds_per_frame_by_pose'])} | "
+                         f"{x['shader_compile_s']:.1f} | {x['render_s']:.0f} |")
+        lines += ["", f"wait_ratio ({wait['before']['preset']} / {wait['after']['preset']}): {wait['wait_ratio']}"]
+    if eevee.get("variants"):
+        lines += ["", "Eevee seconds per frame at {}x{} (first frame excluded):".format(*eevee["image"]), "",
+                  "| settings | s/frame | CPU s/frame | stripe vs reference (px RMS) | rows with a stripe in only one (%) | changes |",
+                  "|---|---|---|---|---|---|"]
+        for v in eevee["variants"]:
             if "error" in v:
-                lines.append(f"| {v['name']} | - | - | - | not run: {v['error']} |")
+                lines.append(f"| {v['name']} | - | - | - | - | not run: {v['error']} |")
                 continue
-            lines.append(f"| {v['name']} | {v['seconds_per_frame']:.2f} | {_num(v.get('stripe_rms_px'), 3)} | "
+            lines.append(f"| {v['name']} | {v['seconds_per_frame']:.2f} | {_num(v.get('cpu_seconds_per_frame'))} | "
+                         f"{_num(v.get('stripe_rms_px'), 3)} | "
                          f"{_num(v.get('rows_differing_pct'), 1)} | {v['description']} |")
-        res = bench["eevee"].get("resolutions")
+        res = eevee.get("resolutions")
         if res:
             lines += ["", f"Eevee seconds per frame by resolution (rig settings, {res['samples']} samples; the process's "
                       f"first frame, with shader compilation: {res['first_frame_s']:.1f} s):", "",
                       "| resolution % | image | s/frame |", "|---|---|---|"]
             lines += [f"| {r['resolution_pct']} | {r['image'][0]}x{r['image'][1]} | {r['seconds_per_frame']:.2f} |"
                       for r in res["resolutions"]]
-        fmts = bench["eevee"].get("frame_formats")
+        fmts = eevee.get("frame_formats")
         if fmts:
             lines += ["", "Frame formats (Eevee render + write, disk, read back by this project's reader from the page "
                       "cache, stripe vs the uncompressed 16-bit frame):", "",
@@ -308,7 +317,7 @@ def markdown(bench: dict) -> str:
                 lines.append(f"| {f['name']} | {f['render_and_write_s']:.2f} | {f['bytes_per_frame'] / 1e6:.2f} | "
                              f"{_num(f.get('read_ms'), 1)} | {_num(f.get('detect_ms'), 1)} | {_num(f.get('stripe_rms_px'), 4)} | "
                              f"{f.get('error', f['description'])} |")
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines).strip("\n")
 
 
 def _num(x, digits=2):

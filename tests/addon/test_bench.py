@@ -43,7 +43,7 @@ def test_eevee_timing_compares_each_variant_with_the_reference_stripe():
     preset = with_overrides(load_preset("default"), **{"capture.resolution_percent": 8})
     result = eevee_timing(preset, angles=(0.0,), variants=VARIANTS[:1] + VARIANTS[2:3])
     ref, fast = result["variants"]
-    assert ref["name"] == "reference-16-samples" and fast["name"] == "rig-4-samples"
+    assert ref["name"] == "reference-16-samples" and fast["name"] == "default"
     assert ref["points"] > 0 and fast["points"] > 0 and ref["seconds_per_frame"] > 0
     assert fast["stripe_rms_px"] is not None and 0 <= fast["rows_differing_pct"] <= 100
 
