@@ -4,7 +4,11 @@
    hand-held views); frames where the pattern is not found are named and skipped. The corners are put
    in the pattern's order (column index growing to the right of the image, row index upwards), which
    fixes the 180-degree ambiguity of a symmetric board on a board that stands upright.
-2. Intrinsics and distortion: cv2.calibrateCamera over every view (k3 fixed at 0 unless asked).
+2. Intrinsics and distortion: cv2.calibrateCamera over every view, the lens model radial (k1, k2)
+   unless asked (`lens`): the tangential terms p1, p2 are all but degenerate with the principal
+   point over a turntable's views (the camera's vertical is nearly the axis, so a shift of cx and
+   a decentring both read as the board turned a little), and with them cx wanders by 2-3 px on
+   corners good to 0.05 px; a scanner's lens has none worth modelling.
 3. Turntable axis and plate (as Horus' platform extrinsics, from every pose instead of a circle
    through the pattern's origins): the board's poses at the turntable angles (cv2.solvePnP with the
    intrinsics) differ by rotations about the axis; its direction is the common fixed direction of
@@ -107,13 +111,22 @@ def gray8(rgb_linear: np.ndarray) -> np.ndarray:
 
 
 CORNER_METHODS = ("subpix", "sb")
+# the lens models: which of OpenCV's (k1, k2, p1, p2, k3) are estimated, and calibrateCamera's flags
+LENS_TERMS = {"none": (), "k1": (0,), "k1k2": (0, 1), "k1k2p": (0, 1, 2, 3), "full": (0, 1, 2, 3, 4)}
+LENS_FLAGS = {
+    "none": lambda cv2: cv2.CALIB_FIX_K1 | cv2.CALIB_FIX_K2 | cv2.CALIB_FIX_K3 | cv2.CALIB_ZERO_TANGENT_DIST,
+    "k1": lambda cv2: cv2.CALIB_FIX_K2 | cv2.CALIB_FIX_K3 | cv2.CALIB_ZERO_TANGENT_DIST,
+    "k1k2": lambda cv2: cv2.CALIB_FIX_K3 | cv2.CALIB_ZERO_TANGENT_DIST,
+    "k1k2p": lambda cv2: cv2.CALIB_FIX_K3,
+    "full": lambda cv2: 0}
 
 
 def find_corners(gray: np.ndarray, pattern: ChessboardPattern, method: str = "subpix") -> np.ndarray | None:
     """Sub-pixel chessboard corners (n, 2) in OpenCV pixels and the pattern's order, or None:
-    `subpix` findChessboardCorners + cornerSubPix, `sb` findChessboardCornersSB (its accuracy mode;
-    about half the corner error of cornerSubPix on the analytic renderer's frames), falling back to
-    `subpix` where it finds no pattern (a board seen at a steep angle)."""
+    `subpix` findChessboardCorners + cornerSubPix (0.03-0.05 px RMS on frames whose edges are
+    integrated over each pixel, blurred or not), `sb` findChessboardCornersSB (its accuracy mode:
+    0.1-0.3 px, biased on a board seen at a steep angle, more so when blurred: it puts fx 0.15-0.2 %
+    off), falling back to `subpix` where it finds no pattern."""
     import cv2
     size = (pattern.columns, pattern.rows)
     if method == "sb":
@@ -157,14 +170,17 @@ def _rotate(v: np.ndarray, axis: np.ndarray, deg: float) -> np.ndarray:
 
 
 def estimate(root, frames: list, pattern: ChessboardPattern, width: int, height: int, laser_ids=(0,),
-             turntable: Turntable | None = None, encoding: str = "linear", fix_k3: bool = True,
-             detect: dict | None = None, units: str = "m", corners: str = "sb",
+             turntable: Turntable | None = None, encoding: str = "linear", lens: str = "k1k2",
+             detect: dict | None = None, units: str = "m", corners: str = "subpix",
              progress=None) -> CalibrationResult:
     """Calibrate from the frames of a calibration capture (core.calibration_capture.capture_plan)
-    stored under `root`. `turntable` gives the working volume's radius and height (not calibrated)."""
+    stored under `root`. `turntable` gives the working volume's radius and height (not calibrated);
+    `lens` the distortion terms estimated (LENS_TERMS), `corners` the detector (find_corners)."""
     import cv2
     from .images import read_frame
     root = Path(root)
+    if lens not in LENS_TERMS:
+        raise InputError(f"unknown lens model {lens!r}; expected one of {', '.join(LENS_TERMS)}", None, "lens")
     lit = [f for f in frames if f.laser_id is None]
     views, skipped = [], []
     for f in lit:
@@ -187,7 +203,7 @@ def estimate(root, frames: list, pattern: ChessboardPattern, width: int, height:
             "lit and in view, or narrow the sweep", root, "frames")
 
     obj = pattern.object_points.astype(np.float32)
-    flags = cv2.CALIB_FIX_K3 if fix_k3 else 0
+    flags = LENS_FLAGS[lens](cv2)
     rms, K, dist, rvecs, tvecs = cv2.calibrateCamera([obj] * len(views), [v.corners.astype(np.float32) for v in views],
                                                      (width, height), None, None, flags=flags)
     dist = dist.ravel()[:5]
@@ -195,7 +211,7 @@ def estimate(root, frames: list, pattern: ChessboardPattern, width: int, height:
         v.rvec, v.tvec = rv.ravel(), tv.ravel()
 
     axis_c, centre_c, mismatch = turntable_axis(table_views)
-    model = refine(views, obj, K, dist, axis_c, centre_c, fix_k3)
+    model = refine(views, obj, K, dist, axis_c, centre_c, lens)
     K, dist, axis_c, centre_c = model.K, model.dist, model.axis, model.centre
     sq = []
     for v in views:
@@ -353,7 +369,7 @@ class TurntableModel:
 
 
 def refine(views: list, obj: np.ndarray, K, dist, axis0: np.ndarray, centre0: np.ndarray,
-           fix_k3: bool = True) -> TurntableModel:
+           lens: str = "k1k2") -> TurntableModel:
     """Every corner of every view at once (scipy least_squares, OpenCV's projection): intrinsics,
     distortion, the axis and the board's one pose on the turntable (the turntable views differ only
     by the turntable's angle), and each hand-held view's pose. Far fewer unknowns than one free pose
@@ -366,15 +382,16 @@ def refine(views: list, obj: np.ndarray, K, dist, axis0: np.ndarray, centre0: np
     held = [v for v in views if v.frame.kind != "pattern"]
     ref = min(table, key=lambda v: abs(v.frame.angle_deg))
     e1, e2 = tangent_basis(axis0)
-    nd = 5 if not fix_k3 else 4
-    x0 = np.concatenate([[K[0, 0], K[1, 1], K[0, 2], K[1, 2]], np.asarray(dist, float)[:nd], [0.0, 0.0, 0.0, 0.0],
+    free = LENS_TERMS[lens]
+    nd = len(free)
+    x0 = np.concatenate([[K[0, 0], K[1, 1], K[0, 2], K[1, 2]], np.asarray(dist, float)[list(free)], [0.0, 0.0, 0.0, 0.0],
                          ref.rvec, ref.tvec, *[np.concatenate([v.rvec, v.tvec]) for v in held]])
     obj = np.asarray(obj, np.float64)
 
     def unpack(x):
         k = np.array([[x[0], 0.0, x[2]], [0.0, x[1], x[3]], [0.0, 0.0, 1.0]])
         d = np.zeros(5)
-        d[:nd] = x[4:4 + nd]
+        d[list(free)] = x[4:4 + nd]
         i = 4 + nd
         a = axis0 + x[i] * e1 + x[i + 1] * e2
         a = a / np.linalg.norm(a)

@@ -1,6 +1,10 @@
 """A calibration capture: a printed chessboard standing on the turntable, the angles it is shot at,
-and its frames rendered with the analytic renderer (core.raycast_render), every realistic capture
-effect of core.sensor_effects applied.
+and its frames rendered without Blender, every realistic capture effect of core.sensor_effects
+applied: the lit pattern frames by `board_image` (the board is a plane: each pixel on a square's
+edge integrated over its area with 89 rays, so a corner is where it projects to within 0.01 px;
+the analytic renderer's 3 x 3 supersampling resolves an edge to a third of a pixel and puts the
+corners 0.05-0.1 px off, the principal point and focal length with them), the laser frames by the
+analytic renderer (core.raycast_render).
 
 The pattern (`ChessboardPattern`) is described as FabScanPi's `calibration.pattern` describes it:
 inner corners along a row (`columns`) and a column (`rows`), `square_size`, and `origin_distance`,
@@ -94,6 +98,36 @@ class ChessboardPattern:
                 printed = (ci >= 0) & (ci <= self.columns) & (cj >= 0) & (cj <= self.rows)
                 ok &= ~(printed & ((ci + cj) % 2 == 0))
         return ok
+
+    def albedo(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """The printed albedo at pattern-frame points (x, y): black squares, white squares and border,
+        0 off the board (nothing behind it)."""
+        x0, x1, y0, y1 = self.outline()
+        inside = (x > x0) & (x < x1) & (y > y0) & (y < y1)
+        return np.where(inside, np.where(self.is_white(x, y), WHITE_ALBEDO, BLACK_ALBEDO), 0.0)
+
+
+TEXELS_PER_SQUARE = 16
+
+
+def board_texture(pattern: ChessboardPattern, texels: int = TEXELS_PER_SQUARE) -> tuple[np.ndarray, tuple]:
+    """The board's print as an image texture: (albedo (ny, nx), bottom row first, and its extent
+    (x0, x1, y0, y1) in the pattern frame). Texels are square_size / texels wide and the squares'
+    edges fall on texel boundaries, so a texture sampled at the nearest texel prints exact edges;
+    it covers the board's outline rounded out to whole texels (white beyond the squares)."""
+    s = pattern.square_size
+    t = s / int(texels)
+    x0, x1, y0, y1 = pattern.outline()
+    kx0, kx1 = math.floor((x0 + s) / t + 1e-9), math.ceil((x1 + s) / t - 1e-9)
+    ky0, ky1 = math.floor((y0 + s) / t + 1e-9), math.ceil((y1 + s) / t - 1e-9)
+    xs = -s + (np.arange(kx0, kx1) + 0.5) * t
+    ys = -s + (np.arange(ky0, ky1) + 0.5) * t
+    gx, gy = np.meshgrid(xs, ys)
+    ox0, ox1, oy0, oy1 = pattern.outline()
+    inside = (gx > ox0) & (gx < ox1) & (gy > oy0) & (gy < oy1)
+    black = inside & ~pattern.is_white(gx, gy)
+    extent = (-s + kx0 * t, -s + kx1 * t, -s + ky0 * t, -s + ky1 * t)
+    return np.where(black, BLACK_ALBEDO, WHITE_ALBEDO).astype(np.float32), extent
 
 
 def pattern_for(radius: float, height: float, columns: int = 9, rows: int = 6, square_size: float | None = None,
@@ -235,11 +269,61 @@ def frame_pose(pattern: ChessboardPattern, frame: CalibrationFrame, camera, fill
     return board_pose(pattern, frame.angle_deg)
 
 
+# sample offsets inside a pixel for its edges: a Fibonacci lattice (89 points), whose projections on
+# any direction are all distinct, so an edge of any orientation is resolved to about 1/89 px (a
+# regular n x n grid resolves an axis-aligned edge to 1/n px only and aliases the corners by up to
+# 1/(2n) px, which biases the calibration)
+EDGE_SAMPLES = 89
+_FIB = 55
+
+
+def _edge_offsets(n: int = EDGE_SAMPLES) -> np.ndarray:
+    i = np.arange(n)
+    return np.stack([(i + 0.5) / n, ((i * _FIB) % n + 0.5) / n], axis=1) - 0.5
+
+
+def board_image(camera, pose: np.ndarray, pattern: ChessboardPattern, radiance: float,
+                samples: int = EDGE_SAMPLES) -> np.ndarray:
+    """A lit pattern frame (H, W, 3 linear): the board (pattern frame -> turntable frame `pose`)
+    lit evenly, each pixel the mean of its area (Lambertian: radiance x albedo x cos of the view
+    angle). The board is a plane, so every ray meets it analytically: pixels whose corners all
+    see one colour take their centre's value, the others (the squares' edges) the mean of
+    `samples` rays over the pixel (camera.distortion honoured through pixel_rays)."""
+    from .triangulate import pixel_rays
+    w, h = int(camera.width), int(camera.height)
+    p0, ex, ey, n = pose[:3, 3], pose[:3, 0], pose[:3, 1], pose[:3, 2]
+    c = np.asarray(camera.center, float)
+
+    def shade(u, v, cos=True):
+        d = pixel_rays(u, v, camera)
+        dn = d @ n
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = ((p0 - c) @ n) / dn
+        q = c + d * np.where(t > 0, t, np.nan)[:, None] - p0
+        a = np.nan_to_num(pattern.albedo(q @ ex, q @ ey))
+        return radiance * a * np.abs(dn) if cos else a
+
+    uc, vc = np.meshgrid(np.arange(w + 1, dtype=float), np.arange(h + 1, dtype=float))
+    corner = shade(uc.ravel(), vc.ravel(), cos=False).reshape(h + 1, w + 1)
+    quad = np.stack([corner[:-1, :-1], corner[:-1, 1:], corner[1:, :-1], corner[1:, 1:]])
+    mixed = quad.min(axis=0) != quad.max(axis=0)
+    uu, vv = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
+    img = shade(uu.ravel(), vv.ravel()).reshape(h, w)
+    rows, cols = np.nonzero(mixed)
+    if rows.size:
+        off = _edge_offsets(samples)
+        su = (cols[:, None] + 0.5 + off[None, :, 0]).ravel()
+        sv = (rows[:, None] + 0.5 + off[None, :, 1]).ravel()
+        img[rows, cols] = shade(su, sv).reshape(rows.size, -1).mean(axis=1)
+    return np.repeat(img[..., None], 3, axis=2).astype(np.float32)
+
+
 def render_capture(out_dir, frames: list, pattern: ChessboardPattern, camera, lasers: list, turntable,
                    effects=None, supersample: int = 3, stripe_sigma_px: float = 1.0, peak: float = 1.5,
                    ambient: float = 0.02, held_fill: float = 0.45, progress=None) -> list[Path]:
-    """Render the frames into out_dir (their `file`s) with the analytic renderer, the board's
-    albedo its squares; `effects` (core.sensor_effects.SensorEffects) as a scan applies them."""
+    """Render the frames into out_dir (their `file`s): the lit pattern frames by board_image, the
+    laser frames by the analytic renderer with the board's albedo its squares; `effects`
+    (core.sensor_effects.SensorEffects) as a scan applies them."""
     from .raycast_render import RaycastRenderer, RaycastSettings
     from .scan_format import Scan
     from .sensor_effects import SensorEffects, apply_effects, write_encoded_frame
@@ -258,8 +342,10 @@ def render_capture(out_dir, frames: list, pattern: ChessboardPattern, camera, la
         posed = TriMesh(mesh.vertices @ pose[:3, :3].T + pose[:3, 3], mesh.faces)
         on = f.laser_id is not None
         lid = f.laser_id if on else lasers[0].id
-        img, _ = renderer.render(0.0, lid, laser_on=on, frame_index=f.index, mesh=posed,
-                                 ambient=ambient if on else LIT_AMBIENT)
+        if on:
+            img, _ = renderer.render(0.0, lid, laser_on=True, frame_index=f.index, mesh=posed, ambient=ambient)
+        else:
+            img = board_image(camera, pose, pattern, LIT_AMBIENT)
         if effects.image_effects:
             img = apply_effects(img, effects, f.index, on, RAYCAST_LASER_COLOR, lid)
         path = out_dir / f.file

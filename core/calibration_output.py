@@ -243,18 +243,17 @@ def write_calibration(out_dir, result, pattern: ChessboardPattern, frames: list,
 
 
 def calibrate_mesh(mesh, out_dir, preset: dict, plan: CapturePlan = CapturePlan(), pattern: ChessboardPattern | None = None,
-                   units: str = "m", corners: str = "sb", progress_stream=None, object_name: str = "object"):
+                   units: str = "m", corners: str = "subpix", progress_stream=None, object_name: str = "object",
+                   lens: str = "k1k2"):
     """A simulated calibration with the analytic renderer: the rig sized to `mesh` as `scan` sizes
     it, the pattern sized to it (or `pattern`), the capture rendered into out_dir/frames (the
     preset's capture effects applied), calibrated, scored against the rig and written: returns
     (calibration.json's data, the CalibrationResult)."""
     from dataclasses import replace
-    from .calibration import estimate
     from .calibration_capture import capture_plan, pattern_for, render_capture
-    from .calibration_score import score
     from .progress import Progress
     from .rig_geometry import build_rig, image_size, place_on_turntable
-    from .sensor_effects import calibration_record, effects_from_preset
+    from .sensor_effects import effects_from_preset
     placed, radius, height = place_on_turntable(mesh)
     w, h = image_size(preset)
     geo = build_rig(radius, height, w, h, preset["rig"])
@@ -265,12 +264,30 @@ def calibrate_mesh(mesh, out_dir, preset: dict, plan: CapturePlan = CapturePlan(
     frames = capture_plan(plan, [la.id for la in lasers])
     prog = Progress(len(frames), "frame", progress_stream, every=max(1, len(frames) // 10))
     render_capture(out_dir, frames, pattern, geo.camera, lasers, geo.turntable, effects=fx, progress=prog)
+    return finish_simulated(out_dir, frames, pattern, geo, preset, plan, placed.longest_axis, units, corners, lens,
+                            {"object": object_name, "engine": "raycast"})
+
+
+def finish_simulated(out_dir, frames: list, pattern: ChessboardPattern, geo, preset: dict, plan: CapturePlan,
+                     longest_axis: float, units: str = "m", corners: str = "subpix", lens: str = "k1k2",
+                     source: dict | None = None):
+    """Calibrate from a simulated capture's frames under out_dir (rendered with the rig `geo`, a
+    core.rig_geometry.RigGeometry), score against that rig and write the files: (calibration.json's
+    data, the CalibrationResult). `source` names the object and the renderer."""
+    from .calibration import estimate
+    from .calibration_score import score
+    from .rig_geometry import image_size
+    from .sensor_effects import calibration_record, effects_from_preset
+    w, h = image_size(preset)
+    lasers = list(geo.lasers or (geo.laser,))
+    fx = effects_from_preset(preset)
     result = estimate(out_dir, frames, pattern, w, h, [la.id for la in lasers], geo.turntable, fx.encoding,
-                      units=units, corners=corners)
-    scores = score(result, geo.camera, lasers, geo.turntable, placed.longest_axis)
+                      units=units, corners=corners, lens=lens)
+    scores = score(result, geo.camera, lasers, geo.turntable, longest_axis)
     truth = {"calibration": calibration_record(geo.camera, lasers, geo.turntable, {})}
-    source = {"object": object_name, "engine": "raycast", "preset": preset.get("name"), "plan": {
+    source = {**(source or {}), "preset": preset.get("name"), "plan": {
         "views": plan.views, "sweep_deg": plan.sweep_deg, "laser_max_deg": plan.laser_max_deg, "held": len(plan.held)},
+        "corners": corners, "lens": lens,
         **({"effects": fx.record()} if fx.active else {})}
     return write_calibration(out_dir, result, pattern, frames, w, h, fx.encoding, units, scores, truth, source), result
 

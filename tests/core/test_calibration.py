@@ -49,15 +49,38 @@ def test_clean_capture_calibrates_the_rendered_rig(capture, result):
     assert result.skipped == []
     s = score(result, rig.camera, rig.lasers, rig.turntable, L)
     assert s["reprojection_rms_px"] < 0.2
-    assert abs(s["fx_pct"]) < 0.3 and abs(s["fy_pct"]) < 0.3
-    assert abs(s["cx_px"]) < 2.0 and abs(s["cy_px"]) < 2.0
-    assert s["axis_deg"] < 0.1 and s["axis_position_pct_L"] < 0.5
+    assert abs(s["fx_pct"]) < 0.2 and abs(s["fy_pct"]) < 0.2
+    assert abs(s["cx_px"]) < 1.0 and abs(s["cy_px"]) < 1.0  # the bar: 1.5 px at 1152 x 648
+    assert s["axis_deg"] < 0.1 and s["axis_position_pct_L"] < 0.2  # 0.1 at 1152 x 648
+    assert tuple(result.dist[2:]) == (0.0, 0.0, 0.0)  # radial lens model: no tangential terms, no k3
     assert len(s["lasers"]) == 2
     for la in s["lasers"]:
-        assert la["normal_deg"] < 0.2 and la["offset_pct_L"] < 0.4
+        assert la["normal_deg"] < 0.1 and la["offset_pct_L"] < 0.2
     # in the turntable frame: the axis is +Z, the camera where the rig put it
     assert np.linalg.norm(result.camera.center - rig.camera.center) < 0.01 * L * 10
     assert all(f.rms < 0.001 * L for f in result.laser_fits)
+
+
+def test_corners_are_found_where_the_board_projects(capture):
+    """The lit frames integrate each pixel on a square's edge over its area: the corners are where
+    the pattern projects to (a coarse supersampling's aliasing would bias the principal point)."""
+    from turntable_scanner.core.calibration import find_corners, gray8
+    from turntable_scanner.core.calibration_capture import frame_pose
+    from turntable_scanner.core.images import read_frame
+    from turntable_scanner.core.triangulate import project
+    out, rig, pattern, frames = capture
+    for f in (frames[0], next(fr for fr in frames if fr.kind == "handheld")):  # the steepest turntable view, held
+        pose = frame_pose(pattern, f, rig.camera)
+        truth = project(pattern.object_points @ pose[:3, :3].T + pose[:3, 3], rig.camera) - 0.5  # OpenCV pixels
+        found = find_corners(gray8(read_frame(out / f.file, W, H)), pattern)
+        assert np.sqrt(((found - truth) ** 2).sum(axis=1).mean()) < 0.08, f.file
+        assert np.abs((found - truth).mean(axis=0)).max() < 0.02, f.file  # no bias
+
+
+def test_an_unknown_lens_model_is_refused(capture):
+    out, rig, pattern, frames = capture
+    with pytest.raises(InputError, match="unknown lens model 'fisheye'"):
+        estimate(out, frames, pattern, W, H, [0, 1], rig.turntable, lens="fisheye")
 
 
 def test_a_frame_without_the_pattern_is_named_and_skipped(capture, tmp_path):
