@@ -1,6 +1,8 @@
 """`turntable-scanner calibrate MESH --out CAL`: a simulated calibration of the rig sized to MESH
-(as `scan` sizes it) with the analytic renderer, written to CAL (core.calibration_output); and the
-`scan --calibration CAL/calibration.json` step that writes a calibration into a scan's scan.json."""
+(as `scan` sizes it) with the analytic renderer or through the Blender rig (`--engine eevee`,
+`cycles`: addon.calibration_rig), written to CAL (core.calibration_output); and the
+`scan --calibration CAL/calibration.json` step that writes a calibration into a scan's scan.json,
+and `scan --calibrate`, which calibrates the scan's own rig first."""
 
 from __future__ import annotations
 
@@ -16,8 +18,12 @@ def add_calibrate_parser(sub) -> None:
     c.add_argument("--out", required=True, type=Path, help="calibration directory (created): calibration.json, "
                                                            "calibration.html, default.config.json, settings.json, frames/")
     c.add_argument("--preset", default="default", help="preset name or .json path (its rig and capture effects)")
-    c.add_argument("--engine", default="raycast", choices=("raycast",),
-                   help="renderer of the calibration frames (raycast: the analytic renderer)")
+    c.add_argument("--engine", default="raycast", choices=("raycast", "eevee", "cycles"),
+                   help="renderer of the calibration frames: raycast (the analytic renderer, default), or the Blender "
+                        "rig with the board as an object (eevee, cycles)")
+    c.add_argument("--samples", type=int, metavar="N",
+                   help="Eevee/Cycles: render samples of the lit pattern frames (default "
+                        "16, or the preset's if more; the laser frames take the preset's)")
     c.add_argument("--resolution", type=int, metavar="PCT", help="resolution percentage of the preset's image size")
     c.add_argument("--units", default="auto", choices=("auto", "m", "cm", "mm", "in"), help="the mesh's length unit")
     c.add_argument("--up", default="+Z", choices=("+X", "-X", "+Y", "-Y", "+Z", "-Z"), help="the mesh's up axis")
@@ -27,35 +33,102 @@ def add_calibrate_parser(sub) -> None:
     c.add_argument("--laser-max", type=float, default=30.0, metavar="DEG",
                    help="laser frames at the sweep's angles within this of the camera (default 30)")
     c.add_argument("--no-held", action="store_true", help="no hand-held views (turntable views only)")
-    c.add_argument("--corners", default="sb", choices=("sb", "subpix"),
-                   help="corner detector: sb (findChessboardCornersSB, default) or subpix (findChessboardCorners + "
-                        "cornerSubPix)")
+    c.add_argument("--corners", default="subpix", choices=("subpix", "sb"),
+                   help="corner detector: subpix (findChessboardCorners + cornerSubPix, default) or sb "
+                        "(findChessboardCornersSB)")
+    c.add_argument("--lens", default="k1k2", choices=("k1k2", "k1k2p", "full", "k1", "none"),
+                   help="distortion terms estimated: k1k2 (radial, default), k1k2p (and tangential p1 p2), full "
+                        "(and k3), k1, none")
     c.add_argument("--columns", type=int, default=9, help="inner corners along a row (default 9)")
     c.add_argument("--rows", type=int, default=6, help="inner corners along a column (default 6)")
 
 
 def calibrate(args) -> int:
+    from ..core.presets import load_preset, with_overrides
+    preset = with_overrides(load_preset(args.preset), **{"capture.resolution_percent": args.resolution})
+    data, result = run_calibration(args.mesh, args.out, preset, args.engine, args, args.views)
+    report(args.out, data, result)
+    return 0
+
+
+def run_calibration(mesh_spec: str, out: Path, preset: dict, engine: str, args, views: int = 13):
+    """A simulated calibration of the rig `preset` sizes to MESH, rendered by `engine` (raycast,
+    eevee, cycles) into `out`: (calibration.json's data, the CalibrationResult). `args` holds the
+    pattern and estimation flags (calibrate's own, or their defaults for `scan --calibrate`)."""
     from ..core.calibration_capture import CapturePlan, pattern_for
     from ..core.calibration_output import calibrate_mesh
-    from ..core.calibration_score import judge
-    from ..core.presets import load_preset, with_overrides
     from ..core.rig_geometry import place_on_turntable
     from .capture import load_checked_mesh
-    preset = with_overrides(load_preset(args.preset), **{"capture.resolution_percent": args.resolution})
-    mesh, check = load_checked_mesh(args.mesh, args.up, args.units)
+    def flag(name, default):  # scan's args lack calibrate's own flags: their defaults
+        value = getattr(args, name, None)
+        return default if value is None else value
+    mesh, check = load_checked_mesh(mesh_spec, args.up, args.units)
     _, radius, height = place_on_turntable(mesh)
-    plan = CapturePlan(views=args.views, sweep_deg=args.sweep, laser_max_deg=args.laser_max,
-                       **({"held": ()} if args.no_held else {}))
-    pattern = pattern_for(radius, height, args.columns, args.rows)
-    name = "suzanne" if args.mesh.lower() == "suzanne" else Path(args.mesh).stem
-    data, result = calibrate_mesh(mesh, args.out, preset, plan, pattern, check["units"], args.corners, sys.stderr, name)
+    plan = CapturePlan(views=views, sweep_deg=flag("sweep", 60.0), laser_max_deg=flag("laser_max", 30.0),
+                       **({"held": ()} if flag("no_held", False) else {}))
+    pattern = pattern_for(radius, height, flag("columns", 9), flag("rows", 6))
+    name = "suzanne" if mesh_spec.lower() == "suzanne" else Path(mesh_spec).stem
+    corners, lens = flag("corners", "subpix"), flag("lens", "k1k2")
+    if engine == "raycast":
+        return calibrate_mesh(mesh, out, preset, plan, pattern, check["units"], corners, sys.stderr, name, lens)
+    return calibrate_in_blender(mesh_spec, mesh, out, preset, plan, pattern, engine, flag("samples", None),
+                                args.up, check["units"], name, corners, lens)
+
+
+def add_scan_calibrate_flags(s) -> None:
+    """`scan --calibrate`: the calibration capture first, with the scan's rig and engine."""
+    s.add_argument("--calibrate", action="store_true",
+                   help="calibrate first (a chessboard capture with the scan's rig, preset and engine, into "
+                        "OUT/calibration/), then reconstruct with that calibration, as --calibration does")
+    s.add_argument("--calibration-views", type=int, default=13, metavar="N",
+                   help="--calibrate: turntable views of the calibration's sweep (default 13)")
+
+
+CALIBRATION_DIR = "calibration"
+
+
+def calibrate_for_scan(mesh_spec: str, out: Path, preset: dict, args) -> Path:
+    """`scan --calibrate`: the calibration of the scan's rig into OUT/calibration/ (the engine the
+    scan renders with); its calibration.json."""
+    cal = Path(out) / CALIBRATION_DIR
+    engine = preset["capture"].get("engine", "eevee")
+    data, result = run_calibration(mesh_spec, cal, preset, engine, args, args.calibration_views)
+    report(cal, data, result, sys.stderr)
+    return cal / "calibration.json"
+
+
+def report(out: Path, data: dict, result, stream=None) -> None:
+    """What a calibration found, against the bars, on `stream` (stdout); skipped frames on stderr."""
+    from ..core.calibration_score import judge
+    stream = stream or sys.stdout
     for s in result.skipped:
         print(f"turntable-scanner: warning: {s['frame']}: {s['reason']} (skipped)", file=sys.stderr)
-    print(f"Calibration in {args.out / 'calibration.json'} (and calibration.html, default.config.json, settings.json)")
+    print(f"Calibration in {out / 'calibration.json'} (and calibration.html, default.config.json, settings.json)",
+          file=stream)
     for k, (v, bar, ok) in judge(data["scores"]).items():
-        print(f"  {k:26s} {v:9.4f}   bar {bar:g}{'' if ok else '   OVER'}")
-    print(f"  {'distortion_px':26s} {data['scores']['distortion_px']:9.4f}")
-    return 0
+        print(f"  {k:26s} {v:9.4f}   bar {bar:g}{'' if ok else '   OVER'}", file=stream)
+    print(f"  {'distortion_px':26s} {data['scores']['distortion_px']:9.4f}", file=stream)
+
+
+def calibrate_in_blender(mesh_spec: str, mesh, out: Path, preset: dict, plan, pattern, engine: str, samples,
+                         up: str, units: str, name: str, corners: str = "subpix", lens: str = "k1k2"):
+    """The capture rendered through the Blender rig (addon.calibration_rig) with `engine`."""
+    from ..core.presets import with_overrides
+    from . import rig as rigmod
+    from .calibration_rig import CALIBRATION_SAMPLES, CalibrationCapture
+    from .capture import reset_scene
+    preset = with_overrides(preset, **{"capture.engine": engine})
+    scene = reset_scene()
+    ob = (rigmod.mesh_object_from_file("suzanne", up=up) if mesh_spec.lower() == "suzanne"
+          else rigmod.object_from_trimesh(mesh, name))
+    job = CalibrationCapture(scene, ob, out, preset, plan, pattern, samples or CALIBRATION_SAMPLES, sys.stderr,
+                             name, units, corners, lens)
+    try:
+        job.run()
+    except BaseException:
+        job.cancel()
+        raise
+    return job.finish()
 
 
 def apply_to_scan(report: dict, calibration: Path) -> list:

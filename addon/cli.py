@@ -71,6 +71,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--calibration", type=Path, metavar="CAL/calibration.json",
                    help="reconstruct with this calibration (`calibrate`): scan.json records the calibrated rig, "
                         "truth.calibration the rendered one")
+    from .calibrate_cli import add_scan_calibrate_flags
+    add_scan_calibrate_flags(s)
     s.add_argument("--heatmap", action="store_true",
                    help="also render heatmap.png (Blender, Eevee) of the result beside its ground truth, "
                         "with the colour scale, and put it in report.html")
@@ -389,9 +391,12 @@ def _scan(args) -> int:
     _check_spread(args)
     check_output_dir(args.out, folders, [s for _, s in objects if s.lower() != "suzanne"], batch, args.resume)
     preset = _preset(args)
-    if args.calibration is not None and (batch or chunk or spread):
-        raise InputError("--calibration applies to one object's whole scan in one process; expected one MESH and no "
-                         "--pose, --frame-range, --jobs or --scheduler", args.calibration, "--calibration")
+    if (args.calibration is not None or args.calibrate) and (batch or chunk or spread):
+        raise InputError("--calibration and --calibrate apply to one object's whole scan in one process; expected one "
+                         "MESH and no --pose, --frame-range, --jobs or --scheduler", args.calibration, "--calibration")
+    if args.calibration is not None and args.calibrate:
+        raise InputError("--calibrate makes the calibration that --calibration names: expected one of them", None,
+                         "--calibrate")
     if spread:
         from ..core import distribute
         steps = int(preset["capture"].get("frames", 400))
@@ -404,7 +409,11 @@ def _scan(args) -> int:
     from .capture import scan_file
 
     def scan_one(spec, out):
-        calibrated = args.calibration is not None
+        calibration = args.calibration
+        if args.calibrate:  # the calibration capture first, with the scan's rig
+            from .calibrate_cli import calibrate_for_scan
+            calibration = calibrate_for_scan(spec, Path(out), preset, args)
+        calibrated = calibration is not None
         report = scan_file(spec, out, preset, resume=args.resume, reconstruct=not (args.no_reconstruct or calibrated),
                            up=args.up, units=args.units, max_faces=args.max_faces, poses=args.poses,
                            pose_seed=args.pose_seed, registration=_registration(args), pose=args.pose,
@@ -412,7 +421,7 @@ def _scan(args) -> int:
         if calibrated:  # the frames rendered with the true rig, scan.json told the calibrated one
             from ..core.pipeline import reconstruct
             from .calibrate_cli import apply_to_scan
-            apply_to_scan(report, args.calibration)
+            apply_to_scan(report, calibration)
             if not args.no_reconstruct:
                 report = reconstruct(Path(out), preset, out_dir=Path(out), registration=_registration(args),
                                      progress_stream=sys.stderr)

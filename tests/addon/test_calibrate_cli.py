@@ -45,3 +45,22 @@ def test_a_calibration_of_another_image_size_is_refused(cal, tmp_path, capsys):
                   "--frames", "8", "--calibration", str(cal / "calibration.json")])
     assert rc == cli.EXIT_INPUT
     assert "calibrate with the scan's preset and resolution" in capsys.readouterr().err
+
+
+def test_scan_calibrate_calibrates_its_own_rig_first(tmp_path, capsys):
+    out = tmp_path / "s"
+    rc = cli.run(["scan", "suzanne", "--out", str(out), "--engine", "raycast", "--resolution", "25", "--frames", "40",
+                  "--poses", "1", "--calibrate", "--calibration-views", "5"])
+    assert rc in (cli.EXIT_OK, cli.EXIT_FLAGGED), capsys.readouterr().err
+    calibrated = json.loads((out / "calibration" / "calibration.json").read_text())
+    assert calibrated["source"]["engine"] == "raycast" and calibrated["image"] == {"width": 480, "height": 270}
+    scan = json.loads((out / "scan_00" / "scan.json").read_text())
+    assert scan["camera"] == calibrated["camera"] and "calibration" in scan["truth"]
+    assert json.loads((out / "report.json").read_text())["accuracy"]["forward_pct"] > 95.0
+    assert "reprojection_rms_px" in capsys.readouterr().err  # the calibration's scores, beside the scan's output
+
+
+def test_scan_calibrate_and_calibration_together_are_refused(tmp_path, capsys):
+    rc = cli.run(["scan", "suzanne", "--out", str(tmp_path / "s"), "--calibrate", "--calibration", "x.json"])
+    assert rc == cli.EXIT_INPUT
+    assert "expected one of them" in capsys.readouterr().err
