@@ -1,5 +1,5 @@
-"""The Scanner tab in the 3D view sidebar: presets and output on top; Rig, Scan, Reconstruct,
-Results and Teaching panels below."""
+"""The Scanner tab in the 3D view sidebar: presets and output on top; Rig, Calibrate, Scan,
+Reconstruct, Results and Teaching panels below."""
 
 from __future__ import annotations
 
@@ -96,6 +96,50 @@ class VIEW3D_PT_turntable_scanner_scan(_Base, bpy.types.Panel):
             lay.progress(factor=s.scan_progress, type="BAR", text=s.scan_status or "")
             if s.scan_running:
                 lay.label(text="Esc stops; the frames so far are kept", icon="CANCEL")
+
+
+class VIEW3D_PT_turntable_scanner_calibrate(_Base, bpy.types.Panel):
+    """The chessboard calibration of the rig (addon.calibration_rig) and its scores; its result
+    for the Scan."""
+    bl_label = "Calibrate"
+    bl_parent_id = "VIEW3D_PT_turntable_scanner"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        s = context.scene.turntable_scanner
+        lay = self.layout
+        box = lay.box()
+        box.use_property_split = True
+        box.label(text="Pattern", icon="TEXTURE")
+        row = box.row(align=True)
+        row.prop(s, "calib_columns", text="Corners")
+        row.prop(s, "calib_rows", text="")
+        box.prop(s, "calib_square")
+        box.prop(s, "calib_views")
+        box.prop(s, "calib_sweep_deg")
+        box.prop(s, "calib_held")
+        box.prop(s, "calib_samples")
+        row = lay.row()
+        row.enabled = not (s.calib_running or s.scan_running)
+        row.operator("scanner.calibrate", icon="GRID")
+        if s.calib_running or s.calib_status:
+            lay.progress(factor=s.calib_progress, type="BAR", text=s.calib_status or "")
+            if s.calib_running:
+                lay.label(text="Esc stops", icon="CANCEL")
+        if len(s.calibration_scores):
+            box = lay.box()
+            grid = box.grid_flow(columns=3, even_columns=True)
+            for head in ("Score", "Value", "Bar"):
+                grid.label(text=head)
+            for r in s.calibration_scores:
+                grid.label(text=r.name.replace("_", " "))
+                grid.label(text=f"{r.value:.4g}", icon="CHECKMARK" if r.ok else "ERROR")
+                grid.label(text=f"{r.bar:g}" if r.bar >= 0 else "-")
+        col = lay.column()
+        col.prop(s, "calibration_file", text="")
+        row = col.row()
+        row.enabled = bool(s.calibration_file)
+        row.prop(s, "use_calibration")
 
 
 class VIEW3D_PT_turntable_scanner_realistic(_Base, bpy.types.Panel):
@@ -249,6 +293,7 @@ class VIEW3D_PT_turntable_scanner_teaching(_Base, bpy.types.Panel):
         lay.label(text="Image, stripe pixels (green), rays, points")
 
 
-CLASSES = (VIEW3D_PT_turntable_scanner, VIEW3D_PT_turntable_scanner_rig, VIEW3D_PT_turntable_scanner_scan,
+CLASSES = (VIEW3D_PT_turntable_scanner, VIEW3D_PT_turntable_scanner_rig, VIEW3D_PT_turntable_scanner_calibrate,
+           VIEW3D_PT_turntable_scanner_scan,
            VIEW3D_PT_turntable_scanner_realistic, VIEW3D_PT_turntable_scanner_reconstruct, VIEW3D_PT_turntable_scanner_results,
            VIEW3D_PT_turntable_scanner_teaching)

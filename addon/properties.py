@@ -136,6 +136,14 @@ class ScannerPoseRow(bpy.types.PropertyGroup):
     message: StringProperty(name="Message")
 
 
+class ScannerCalibrationRow(bpy.types.PropertyGroup):
+    """One score of the last calibration against its bar (core.calibration_score.judge), for the Calibrate panel."""
+    name: StringProperty(name="Score")
+    value: FloatProperty(name="Value")
+    bar: FloatProperty(name="Bar")
+    ok: BoolProperty(name="Within")
+
+
 class ScannerSettings(bpy.types.PropertyGroup):
     preset: EnumProperty(name="Preset", items=_preset_items, update=_update_preset,
                          description="Load a preset (presets/ or your own saved ones) into these settings")
@@ -325,6 +333,34 @@ class ScannerSettings(bpy.types.PropertyGroup):
     scan_running: BoolProperty(name="Scanning", default=False)
     scan_progress: FloatProperty(name="Progress", default=0.0, min=0.0, max=1.0, subtype="FACTOR")
     scan_status: StringProperty(name="Status", default="")
+    # calibration (Calibrate panel; addon.calibration_rig, operators/calibrate.py)
+    calib_columns: IntProperty(name="Columns", default=9, min=3, max=40,
+                               description="The chessboard's inner corners along a row")
+    calib_rows: IntProperty(name="Rows", default=6, min=3, max=40,
+                            description="The chessboard's inner corners along a column")
+    calib_square: FloatProperty(name="Square Size", default=0.0, min=0.0, subtype="DISTANCE", precision=4,
+                                description="Side of a square (0: sized to the object, the printed width about 1.5 "
+                                            "times its bounding sphere's radius)")
+    calib_views: IntProperty(name="Turntable Views", default=13, min=3, max=73,
+                             description="Turntable angles of the sweep with the pattern lit")
+    calib_sweep_deg: FloatProperty(name="Sweep (deg)", default=60.0, min=5.0, max=80.0,
+                                   description="The sweep's angles either side of the camera")
+    calib_held: BoolProperty(name="Hand-held Views", default=True,
+                             description="Six views of the board held tilted in front of the camera, for the "
+                                         "intrinsics")
+    calib_samples: IntProperty(name="Pattern Samples", default=16, min=1, max=4096,
+                               description="Render samples of the lit pattern frames (one sample aliases the "
+                                           "corners; the laser frames take the Scan's samples)")
+    calib_running: BoolProperty(name="Calibrating", default=False)
+    calib_progress: FloatProperty(name="Progress", default=0.0, min=0.0, max=1.0, subtype="FACTOR")
+    calib_status: StringProperty(name="Status", default="")
+    calibration_scores: CollectionProperty(type=ScannerCalibrationRow, name="Calibration",
+                                           description="The last calibration's scores against the bars")
+    calibration_file: StringProperty(name="Calibration", subtype="FILE_PATH", default="",
+                                     description="calibration.json (written by Calibrate or `calibrate`)")
+    use_calibration: BoolProperty(name="Use This Calibration", default=False,
+                                  description="Scan reconstructs with this calibration: scan.json records the "
+                                              "calibrated rig, truth.calibration the rendered one")
     live_preview: BoolProperty(name="Live Preview", default=True,
                                description="Grow the measured cloud in the viewport as frames arrive")
     # teaching view
@@ -367,7 +403,7 @@ def apply_preset(settings: ScannerSettings, preset: dict) -> None:
                 setattr(settings, prop, value)
 
 
-CLASSES = (ScannerPoseRow, ScannerSettings)
+CLASSES = (ScannerPoseRow, ScannerCalibrationRow, ScannerSettings)
 
 
 def attach():

@@ -17,8 +17,13 @@ REUSED_TICK_S = 0.2  # frames found on disk (Resume) are read in batches of abou
 
 class ScanSession:
     def __init__(self, scene, ob, out_dir, preset: dict, resume: bool = False, live_preview: bool = True,
-                 import_result: bool = True):
+                 import_result: bool = True, calibration=None):
+        """`calibration`: a calibration.json to reconstruct with (as `scan --calibration`), checked
+        against the preset's image size before anything renders."""
         self.scene, self.settings = scene, scene.turntable_scanner
+        self.calibration = None if calibration is None else Path(calibration)
+        if self.calibration is not None:
+            _check_calibration(self.calibration, preset)
         self.job = ObjectScan(scene, ob, out_dir, preset, resume=resume)
         self.live_preview = live_preview
         self.import_result = import_result
@@ -88,7 +93,16 @@ class ScanSession:
         report, also shown in the Results panel; the result imported with its heat map."""
         self._show("Registering and merging the poses..." if self.job.n_poses > 1 else "Reconstructing...")
         try:
-            report = self.job.reconstruct()
+            if self.calibration is None:
+                report = self.job.reconstruct()
+            else:  # scan.json told the calibrated rig, the frames read again with it
+                from ..core.calibration_output import apply_calibration
+                from ..core.pipeline import reconstruct
+                for job in self.job.jobs:
+                    apply_calibration(job.scan_dir, self.calibration)
+                if self.job.n_poses > 1:
+                    self.job._place(0)  # the result's frame: the first pose
+                report = reconstruct(self.job.out_dir, self.job.preset, out_dir=self.job.out_dir)
         finally:
             self.settings.scan_running = False
         out = self.job.out_dir
@@ -103,6 +117,18 @@ class ScanSession:
         self._show(f"Done: {self.job.n_poses} pose(s), {self.total} frames, "
                    f"{points.get('merged', points.get('after_cluster_filter', '?'))} points")
         return report
+
+
+def _check_calibration(path: Path, preset: dict) -> None:
+    """A calibration the scan can take: its file readable and its image the preset's size."""
+    from ..core.calibration_output import load_calibration
+    from ..core.errors import InputError
+    from ..core.rig_geometry import image_size
+    camera, _, _, _ = load_calibration(path)
+    w, h = image_size(preset)
+    if (camera.width, camera.height) != (w, h):
+        raise InputError(f"calibrated for {camera.width}x{camera.height} frames, the scan's are {w}x{h}: calibrate "
+                         "with the scan's resolution", path, "image")
 
 
 def show_report(settings, report: dict, out_dir=None) -> None:

@@ -34,6 +34,35 @@ def _tag_redraw(context) -> None:
                 area.tag_redraw()
 
 
+def _mesh_and_output(op, context, missing: str):
+    """(the active mesh, the output folder) for an operator that renders, or None (reported)."""
+    ob = _active_mesh(context)
+    if ob is None:
+        op.report({"ERROR"}, missing)
+        return None
+    out = _output_dir(op, context)
+    return None if out is None else (ob, out)
+
+
+def begin_modal(op, context, total: int) -> None:
+    """A modal operator's progress bar and timer (op._timer)."""
+    wm = context.window_manager
+    wm.progress_begin(0, total)
+    op._timer = wm.event_timer_add(0.01, window=context.window)
+    wm.modal_handler_add(op)
+
+
+def end_modal(op, context) -> None:
+    """The timer, progress bar and status text of begin_modal gone."""
+    wm = context.window_manager
+    if op._timer is not None:
+        wm.event_timer_remove(op._timer)
+        op._timer = None
+    wm.progress_end()
+    context.workspace.status_text_set(None)
+    _tag_redraw(context)
+
+
 class SCANNER_OT_create_rig(bpy.types.Operator):
     bl_idname = "scanner.create_rig"
     bl_label = "Create Rig"
@@ -69,17 +98,15 @@ class SCANNER_OT_scan(bpy.types.Operator):
 
     def _start(self, context):
         from ..addon.scan_session import ScanSession
-        ob = _active_mesh(context)
-        if ob is None:
-            self.report({"ERROR"}, "Select a mesh object to scan")
+        found = _mesh_and_output(self, context, "Select a mesh object to scan")
+        if found is None:
             return None
-        out = _output_dir(self, context)
-        if out is None:
-            return None
+        ob, out = found
         s = context.scene.turntable_scanner
         try:
+            calibration = bpy.path.abspath(s.calibration_file) if s.use_calibration and s.calibration_file else None
             return ScanSession(context.scene, ob, out, s.preset_dict(), resume=self.resume,
-                               live_preview=s.live_preview and not bpy.app.background)
+                               live_preview=s.live_preview and not bpy.app.background, calibration=calibration)
         except InputError as exc:
             self.report({"ERROR"}, str(exc))
             return None
@@ -115,21 +142,12 @@ class SCANNER_OT_scan(bpy.types.Operator):
         if session is None:
             return {"CANCELLED"}
         self._session = session
-        wm = context.window_manager
-        wm.progress_begin(0, session.total)
-        self._timer = wm.event_timer_add(0.01, window=context.window)
-        wm.modal_handler_add(self)
+        begin_modal(self, context, session.total)
         context.workspace.status_text_set(f"Scanning: {context.scene.turntable_scanner.scan_status}  (Esc: stop)")
         return {"RUNNING_MODAL"}
 
     def _end(self, context):
-        wm = context.window_manager
-        if self._timer is not None:
-            wm.event_timer_remove(self._timer)
-            self._timer = None
-        wm.progress_end()
-        context.workspace.status_text_set(None)
-        _tag_redraw(context)
+        end_modal(self, context)
 
     def modal(self, context, event):
         session = self._session
