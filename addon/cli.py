@@ -129,7 +129,9 @@ def build_parser() -> argparse.ArgumentParser:
     cr.add_argument("--frames", type=int, default=24, help="frames per turn (default 24)")
     cr.add_argument("--resolution", type=int, default=50, metavar="PCT",
                     help="percentage of the preset's image size (default 50)")
-    cr.add_argument("--samples", type=int, help="Eevee samples per pixel (default: the preset's)")
+    cr.add_argument("--engine", choices=("eevee", "cycles"), default="eevee",
+                    help="the Blender engine compared with the analytic renderer (default eevee)")
+    cr.add_argument("--samples", type=int, help="Eevee or Cycles samples per pixel (default: the preset's)")
     cr.add_argument("--supersample", type=int, default=3, metavar="N",
                     help="the analytic renderer's rays per pixel along each axis, averaged as a camera pixel "
                          "integrates light (default 3; 1: one ray through the pixel centre, as scan --engine raycast)")
@@ -702,8 +704,8 @@ def _run(parser, args) -> int:
                 path, _, up = spec.partition("@")
                 objects.append((path, up or args.up))
             rows = compare_renderers(objects, args.out, _preset(args), resume=args.resume, progress_stream=sys.stderr,
-                                     crops=args.crops, supersample=args.supersample)
-            print(renderer_table(rows, ENGINES))
+                                     crops=args.crops, supersample=args.supersample, engine=args.engine)
+            print(renderer_table(rows, (args.engine, ENGINES[1])))
             print(f"Written {args.out / 'renderers.json'}, {args.out / 'renderers.md'}")
             return EXIT_OK
         if args.command == "import-scan":

@@ -18,7 +18,7 @@ from ..core.presets import with_overrides
 from ..core.renderer_compare import compare_scans, markdown_table, side_by_side, worst_points
 from ..core.scan_format import load_scan, write_json_atomic
 
-ENGINES = ("eevee", "raycast")  # a (compared) and b (the reference)
+ENGINES = ("eevee", "raycast")  # a (compared: Eevee, or Cycles with --engine cycles) and b (the reference)
 
 
 def _render(spec: str, out_dir: Path, preset: dict, up: str, resume: bool, progress_stream,
@@ -53,11 +53,12 @@ def _render(spec: str, out_dir: Path, preset: dict, up: str, resume: bool, progr
 
 def compare_renderers(objects: list[tuple[str, str]], out_dir, preset: dict, resume: bool = False,
                       progress_stream=None, crops: int = 8, table: str = "renderers",
-                      supersample: int = 3) -> list[dict]:
+                      supersample: int = 3, engine: str = "eevee") -> list[dict]:
     """objects: (mesh spec, up axis). For each, out_dir/<name>/eevee/ and raycast/ (scan
     directories), out_dir/<name>/worst/*.png; the table in out_dir/<table>.json and .md.
     `supersample`: the analytic renderer's rays per pixel along each axis (1: one ray through the
-    pixel centre, as `scan --engine raycast`; Eevee's pixels integrate over their area)."""
+    pixel centre, as `scan --engine raycast`; Eevee's pixels integrate over their area). `engine`:
+    the Blender engine compared, eevee or cycles (its frames in out_dir/<name>/<engine>/)."""
     import imageio.v3 as iio
 
     from ..core.images import read_raw
@@ -66,13 +67,14 @@ def compare_renderers(objects: list[tuple[str, str]], out_dir, preset: dict, res
     for spec, up in objects:
         name = "suzanne" if spec.lower() == "suzanne" else Path(spec).stem
         dirs, timing = {}, {}
-        for engine in ENGINES:
-            dirs[engine] = out_dir / name / engine
+        engines = (engine, ENGINES[1])
+        for e in engines:
+            dirs[e] = out_dir / name / e
             if progress_stream is not None:
-                print(f"{name}: {engine}", file=progress_stream, flush=True)
-            timing[engine] = _render(spec, dirs[engine], with_overrides(preset, **{"capture.engine": engine}), up,
-                                     resume, progress_stream, supersample)
-        a_dir, b_dir = dirs["eevee"] / "scan_00", dirs["raycast"] / "scan_00"
+                print(f"{name}: {e}", file=progress_stream, flush=True)
+            timing[e] = _render(spec, dirs[e], with_overrides(preset, **{"capture.engine": e}), up,
+                                resume, progress_stream, supersample)
+        a_dir, b_dir = dirs[engine] / "scan_00", dirs["raycast"] / "scan_00"
         result = compare_scans(a_dir, b_dir, preset["reconstruct"])
         a, _ = result.pop("stripes")
         worst = worst_points(a, result, crops)
@@ -84,16 +86,16 @@ def compare_renderers(objects: list[tuple[str, str]], out_dir, preset: dict, res
             w["png"] = f"worst/{k:02d}_frame{w['frame']:04d}_row{w['row']:04d}.png"
             iio.imwrite(out_dir / name / w["png"], side_by_side(img_a, img_b, w["row"], w["u"]))
         result.pop("_arrays")
-        rows.append({"object": name, "up": up, "renderers": {"a": "eevee", "b": "raycast"}, "timing": timing,
+        rows.append({"object": name, "up": up, "renderers": {"a": engine, "b": "raycast"}, "timing": timing,
                      **result, "worst": worst})
         if progress_stream is not None:
             d = result["summary"]["dist_a_to_b_pct_L"]
-            print(f"{name}: Eevee to analytic cloud, median {d['median']} % of L, 99th percentile {d['p99']} %, "
+            print(f"{name}: {engine} to analytic cloud, median {d['median']} % of L, 99th percentile {d['p99']} %, "
                   f"max {d['max']} %", file=progress_stream, flush=True)
     import bpy
     cap = preset["capture"]
     write_json_atomic(out_dir / f"{table}.json", {
         "preset": preset.get("name"), "frames": cap.get("frames"), "resolution_percent": cap.get("resolution_percent"),
-        "samples": cap.get("samples"), "raycast_supersample": supersample, "blender": bpy.app.version_string, "rows": rows})
-    (out_dir / f"{table}.md").write_text(markdown_table(rows, ENGINES))
+        "samples": cap.get("samples"), "engine": engine, "raycast_supersample": supersample, "blender": bpy.app.version_string, "rows": rows})
+    (out_dir / f"{table}.md").write_text(markdown_table(rows, (engine, ENGINES[1])))
     return rows

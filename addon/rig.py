@@ -406,6 +406,10 @@ def configure_render(scene, preset: dict, w: int, h: int) -> None:
         cy.max_bounces = 0  # direct light only: the stripe, not its inter-reflections
         cy.device = "CPU"
         cy.use_adaptive_sampling = False
+        # one sample: at the pixel's centre, as Eevee's single sample (a random point in a 1.5 px
+        # filter would jitter the stripe's profile from pixel to pixel); more: Cycles' 1.5 px filter
+        cy.filter_width = 0.01 if samples == 1 else 1.5
+        cy.seed = 0
 
 
 def _pool(mb: int) -> str:

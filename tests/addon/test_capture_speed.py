@@ -76,3 +76,28 @@ def test_scan_wait_renders_a_few_frames_of_each_pose_in_a_fresh_process_and_adds
     want = w["shader_compile_s"] + 40 * sum(w["seconds_per_frame_by_pose"])
     assert w["render_s"] == pytest.approx(want, abs=0.2)
     assert w["image"] == [96, 54] and w["device"] and "unknown" not in w["device"]
+
+
+def test_one_cycles_sample_is_taken_at_the_pixel_centre_more_through_cycles_filter():
+    from turntable_scanner.addon import rig as rigmod
+    from turntable_scanner.core.presets import load_preset, with_overrides
+    scene, geo, _ = _rig("demo")
+    for samples, width in ((1, 0.01), (4, 1.5)):
+        preset = with_overrides(load_preset("demo"), **{"capture.samples": samples, "capture.resolution_percent": 10})
+        rigmod.configure_render(scene, preset, geo.camera.width, geo.camera.height)
+        assert scene.render.engine == "CYCLES" and scene.cycles.samples == samples
+        assert scene.cycles.filter_width == pytest.approx(width)
+
+
+@pytest.mark.render
+def test_compare_renderers_measures_cycles_against_the_analytic_renderer(tmp_path):
+    from turntable_scanner.addon import cli
+    out = tmp_path / "cy"
+    assert cli.run(["compare-renderers", "suzanne", "--out", str(out), "--engine", "cycles", "--samples", "1",
+                    "--frames", "3", "--resolution", "20", "--crops", "1"]) == cli.EXIT_OK
+    data = json.loads((out / "renderers.json").read_text())
+    row = data["rows"][0]
+    assert data["engine"] == "cycles" and row["renderers"]["a"] == "cycles" and (out / "suzanne" / "cycles").is_dir()
+    s = row["summary"]
+    assert s["matched"] > 0.8 * s["points_b"] and s["du_px"]["median"] < 0.15
+    assert "points cycles / raycast" in (out / "renderers.md").read_text()
