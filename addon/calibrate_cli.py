@@ -13,8 +13,14 @@ from pathlib import Path
 def add_calibrate_parser(sub) -> None:
     c = sub.add_parser("calibrate", help="calibrate the rig sized to a mesh from rendered chessboard frames (OpenCV), "
                                          "scored against the rendered rig")
-    c.add_argument("mesh", metavar="MESH", help="PLY/OBJ/STL/glTF file, or 'suzanne': the rig is sized to it as `scan` "
-                                                "sizes it")
+    c.add_argument("mesh", metavar="MESH", nargs="?",
+                   help="PLY/OBJ/STL/glTF file, or 'suzanne': the rig is sized to it as `scan` sizes it (a simulated "
+                        "calibration, scored against the rig); not with --from")
+    c.add_argument("--from", dest="source", nargs=2, metavar=("SCANNER", "DIR"),
+                   help="calibrate from a real scanner's calibration capture instead: `fabscan DIR` (FabScanPi's "
+                        "calibration_NNN.jpg as keep_calibration_raw_images keeps them, with its default.config.json), "
+                        "compared with the scanner's own calibration")
+    c.add_argument("--config", type=Path, help="--from: the scanner's config, when it is not in DIR")
     c.add_argument("--out", required=True, type=Path, help="calibration directory (created): calibration.json, "
                                                            "calibration.html, default.config.json, settings.json, frames/")
     c.add_argument("--preset", default="default", help="preset name or .json path (its rig and capture effects)")
@@ -44,10 +50,54 @@ def add_calibrate_parser(sub) -> None:
 
 
 def calibrate(args) -> int:
+    from ..core.errors import InputError
     from ..core.presets import load_preset, with_overrides
+    if (args.mesh is None) == (args.source is None):
+        raise InputError("expected MESH (a simulated calibration) or --from SCANNER DIR (a real capture), one of them",
+                         None, "MESH/--from")
+    if args.source is not None:
+        return calibrate_from(args)
     preset = with_overrides(load_preset(args.preset), **{"capture.resolution_percent": args.resolution})
     data, result = run_calibration(args.mesh, args.out, preset, args.engine, args, args.views)
     report(args.out, data, result)
+    return 0
+
+
+SCANNERS = ("fabscan",)
+
+
+def calibrate_from(args) -> int:
+    """`calibrate --from fabscan DIR --out CAL`: a real capture, beside the scanner's own calibration."""
+    from ..core.errors import InputError
+    from ..core.fabscan_calibration import calibrate_fabscan
+    scanner, src = args.source
+    if scanner not in SCANNERS:
+        raise InputError(f"unknown scanner {scanner!r}; expected one of {', '.join(SCANNERS)}", None, "--from")
+    data, result, cap = calibrate_fabscan(Path(src), args.out, args.config, args.corners, args.lens)
+    n = data["source"]["frames"]
+    print(f"Calibration in {args.out / 'calibration.json'} (and calibration.html, default.config.json with this "
+          "calibration, settings.json)")
+    print(f"  frames: {n['pattern']} pattern, {n['laser']} laser; pattern found in {n['pattern_found']}"
+          + (f" (not in {len(result.skipped)}: {', '.join(s['frame'] for s in result.skipped[:4])}"
+             f"{', ...' if len(result.skipped) > 4 else ''})" if result.skipped else ""))
+    print(f"  reprojection RMS {result.reprojection_rms:.4f} px; "
+          + "; ".join(f"laser {f.laser_id} plane from {len(f.frames)} frames, residual {f.rms * 1000:.3f} mm"
+                      for f in result.laser_fits))
+    comp = data.get("comparison")
+    if comp is None:
+        print("  the config holds no calibration of the scanner's own to compare with")
+        return 0
+    print(f"  {'':22s} {'scanner':>12s} {'calibrated':>12s} {'difference':>12s}")
+    for name, c in comp["camera"].items():
+        pct = f" ({c['difference_pct']:+.3f} %)" if c.get("difference_pct") is not None else ""
+        print(f"  {name + ' (px)':22s} {c['scanner']:12.3f} {c['calibrated']:12.3f} {c['difference']:+12.3f}{pct}")
+    for la in comp["laser_planes"]:
+        print(f"  {'laser %d distance (mm)' % la['laser']:22s} {la['distance_scanner_mm']:12.3f} {la['distance_mm']:12.3f}"
+              f" {la['distance_difference_mm']:+12.3f}")
+        print(f"  {'laser %d normal (deg)' % la['laser']:22s} {'':12s} {'':12s} {la['normal_deg']:12.3f}")
+    pf = comp["platform"]
+    print(f"  {'platform axis (deg)':22s} {'':12s} {'':12s} {pf['axis_deg']:12.3f}")
+    print(f"  {'platform centre (mm)':22s} {'':12s} {'':12s} {pf['translation_difference_mm']:12.3f}")
     return 0
 
 

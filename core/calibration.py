@@ -95,6 +95,8 @@ class CalibrationResult:
     angle_mismatch_deg: float
     reprojection_rms: float
     table_to_cam: np.ndarray = field(default_factory=lambda: np.eye(4))
+    orient: tuple = ()  # image.orient of the frames (a scanner's raw frames turned as they are read)
+    frames: list = field(default_factory=list)  # the frames as estimated (angles from the poses where asked)
 
     def summary(self) -> dict:
         return {"reprojection_rms_px": self.reprojection_rms, "views": len(self.views),
@@ -172,10 +174,14 @@ def _rotate(v: np.ndarray, axis: np.ndarray, deg: float) -> np.ndarray:
 def estimate(root, frames: list, pattern: ChessboardPattern, width: int, height: int, laser_ids=(0,),
              turntable: Turntable | None = None, encoding: str = "linear", lens: str = "k1k2",
              detect: dict | None = None, units: str = "m", corners: str = "subpix",
-             progress=None) -> CalibrationResult:
+             progress=None, orient=(), angles_from_poses: bool = False) -> CalibrationResult:
     """Calibrate from the frames of a calibration capture (core.calibration_capture.capture_plan)
     stored under `root`. `turntable` gives the working volume's radius and height (not calibrated);
-    `lens` the distortion terms estimated (LENS_TERMS), `corners` the detector (find_corners)."""
+    `lens` the distortion terms estimated (LENS_TERMS), `corners` the detector (find_corners);
+    `orient` turns each frame as it is read (scan.json's image.orient). `angles_from_poses`: the
+    frames' turntable angles are not known (a real scanner's capture): each turntable view's angle
+    is the one its pose turned by about the axis from the view facing the camera (angle 0), and
+    each laser frame takes the angle of the pattern frame before it in the capture order."""
     import cv2
     from .images import read_frame
     root = Path(root)
@@ -184,7 +190,7 @@ def estimate(root, frames: list, pattern: ChessboardPattern, width: int, height:
     lit = [f for f in frames if f.laser_id is None]
     views, skipped = [], []
     for f in lit:
-        img = read_frame(root / f.file, width, height, encoding)
+        img = read_frame(root / f.file, width, height, encoding, orient)
         found = find_corners(gray8(img), pattern, corners)
         if found is None:
             skipped.append({"frame": f.file, "reason": f"pattern of {pattern.columns} x {pattern.rows} inner corners "
@@ -209,9 +215,13 @@ def estimate(root, frames: list, pattern: ChessboardPattern, width: int, height:
     dist = dist.ravel()[:5]
     for v, rv, tv in zip(views, rvecs, tvecs):
         v.rvec, v.tvec = rv.ravel(), tv.ravel()
+    if angles_from_poses:
+        frames = angles_of_poses(table_views, frames)
 
     axis_c, centre_c, mismatch = turntable_axis(table_views)
-    model = refine(views, obj, K, dist, axis_c, centre_c, lens)
+    model = refine(views, obj, K, dist, axis_c, centre_c, lens, free_angles=angles_from_poses)
+    if angles_from_poses:  # the laser frames at their pattern frames' refined angles
+        frames = angles_of_poses(table_views, frames, {v.frame.index: v.frame.angle_deg for v in table_views})
     K, dist, axis_c, centre_c = model.K, model.dist, model.axis, model.centre
     sq = []
     for v in views:
@@ -238,8 +248,11 @@ def estimate(root, frames: list, pattern: ChessboardPattern, width: int, height:
     camera = Camera(int(width), int(height), float(K[0, 0]), float(K[1, 1]), float(K[0, 2]) + 0.5,
                     float(K[1, 2]) + 0.5, tuple(float(d) for d in dist), cam_to_table)
 
-    fits = [laser_plane(root, frames, lid, model.table_pose, pattern, K, dist, width, height, encoding,
-                        detect or DETECT, units, progress) for lid in laser_ids]
+    def pose_at(angle):
+        return model.table_pose(angle) if math.isfinite(angle) else None
+
+    fits = [laser_plane(root, frames, lid, pose_at, pattern, K, dist, width, height, encoding,
+                        detect or DETECT, units, progress, orient) for lid in laser_ids]
     # scan.json's laser point: the plane's point nearest the camera centre, as the FabScanPi and Horus
     # imports place it (a plane fit knows no light source; the stripe points' centroid, on the board,
     # would put the "laser" inside the working volume, where shadow and facing tests need it outside)
@@ -247,7 +260,46 @@ def estimate(root, frames: list, pattern: ChessboardPattern, width: int, height:
                     cam_to_table[:3, :3] @ f.normal_c) for f in fits]
     tt = turntable or Turntable(radius=1.0, height=1.0)
     return CalibrationResult(camera, lasers, Turntable(tt.radius, tt.height), K, dist, views, skipped, axis_c,
-                             origin_c, fits, mismatch, reprojection_rms, table_to_cam)
+                             origin_c, fits, mismatch, reprojection_rms, table_to_cam, tuple(orient), list(frames))
+
+
+def _turn_angle(r: np.ndarray, axis: np.ndarray) -> float:
+    """The signed angle (degrees) rotation r turns by about `axis` (counter-clockwise seen from
+    above is +)."""
+    s = (np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]]) @ axis) / 2.0
+    c = (np.trace(r) - 1.0) / 2.0
+    return math.degrees(math.atan2(s, c))
+
+
+def _common_axis(rel: list, up: np.ndarray) -> np.ndarray:
+    """The common fixed direction of relative rotations (least squares), pointing along `up`."""
+    _, _, vt = np.linalg.svd(np.concatenate([r - np.eye(3) for r in rel]))
+    return vt[2] if vt[2] @ up >= 0 else -vt[2]
+
+
+def angles_of_poses(table_views: list, frames: list, angles: dict | None = None) -> list:
+    """The frames with their turntable angles measured from the board's poses (see estimate), or
+    given (`angles`: frame index -> degrees): each view's frame replaced in place, the laser frames
+    given the angle of the pattern frame before them (NaN where that one's pattern was not found)."""
+    from dataclasses import replace
+    if len(table_views) < 2:
+        return frames
+    if angles is None:
+        ref = max(table_views, key=lambda v: -v.rotation[2, 2])  # the face most towards the camera (-z)
+        r0 = ref.rotation
+        axis = _common_axis([v.rotation @ r0.T for v in table_views if v is not ref], r0[:, 1])
+        angles = {v.frame.index: (0.0 if v is ref else round(_turn_angle(v.rotation @ r0.T, axis), 4))
+                  for v in table_views}
+    for v in table_views:
+        v.frame = replace(v.frame, angle_deg=angles[v.frame.index])
+    out, last = [], None
+    for f in frames:
+        if f.laser_id is None:
+            last = f.index if f.kind == "pattern" else None
+            out.append(replace(f, angle_deg=angles.get(f.index, math.nan)) if f.kind == "pattern" else f)
+        else:
+            out.append(replace(f, angle_deg=angles.get(last, math.nan)))
+    return out
 
 
 def turntable_axis(views: list) -> tuple[np.ndarray, np.ndarray, float]:
@@ -259,22 +311,14 @@ def turntable_axis(views: list) -> tuple[np.ndarray, np.ndarray, float]:
     r0, t0 = ref.rotation, ref.tvec
     others = [v for v in views if v is not ref]
     rel = [v.rotation @ r0.T for v in others]
-    _, _, vt = np.linalg.svd(np.concatenate([r - np.eye(3) for r in rel]))
-    axis = vt[2]
-    up = r0[:, 1]  # the board's y axis, up the board
-    if axis @ up < 0:
-        axis = -axis
+    axis = _common_axis(rel, r0[:, 1])  # up: the board's y axis, up the board
     a_mat = np.concatenate([np.eye(3) - r for r in rel])
     b = np.concatenate([v.tvec - r @ t0 for v, r in zip(others, rel)])
     centre = np.linalg.lstsq(a_mat, b, rcond=None)[0]
     centre = centre - (centre @ axis) * axis  # the minimum-norm point; its height is fixed by the plate later
     mismatch = 0.0
     for v, r in zip(others, rel):
-        # the signed angle about the axis (up): a turn of +angle is counter-clockwise seen from above
-        s = (np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]]) @ axis) / 2.0
-        c = (np.trace(r) - 1.0) / 2.0
-        turned = math.degrees(math.atan2(s, c))
-        mismatch = max(mismatch, abs(turned - (v.frame.angle_deg - ref.frame.angle_deg)))
+        mismatch = max(mismatch, abs(_turn_angle(r, axis) - (v.frame.angle_deg - ref.frame.angle_deg)))
     if mismatch > MAX_ANGLE_MISMATCH_DEG:
         raise InputError(f"the board's poses turn by angles up to {mismatch:.1f} degrees off the frames' turntable "
                          "angles: the turntable turns the other way, or by another step, than the frames say (check "
@@ -283,7 +327,8 @@ def turntable_axis(views: list) -> tuple[np.ndarray, np.ndarray, float]:
 
 
 def laser_plane(root: Path, frames: list, laser_id: int, pose_at, pattern: ChessboardPattern, K, dist,
-                width: int, height: int, encoding: str, detect: dict, units: str, progress=None) -> LaserFit:
+                width: int, height: int, encoding: str, detect: dict, units: str, progress=None,
+                orient=()) -> LaserFit:
     """The plane of laser `laser_id` from its dark frames' stripes on the board, the board's pose
     at each frame's angle `pose_at(angle_deg)` -> (R, t) (camera frame), or None where unknown."""
     import cv2
@@ -299,7 +344,7 @@ def laser_plane(root: Path, frames: list, laser_id: int, pose_at, pattern: Chess
         if pose is None:
             unposed.append(f.file)
             continue
-        sp = detect_frame(read_raw(root / f.file, width, height, encoding), detect)
+        sp = detect_frame(read_raw(root / f.file, width, height, encoding, orient), detect)
         keep = np.ones(len(sp.u), bool) if sp.cut is None else ~sp.cut
         if not keep.any():
             continue
@@ -369,11 +414,13 @@ class TurntableModel:
 
 
 def refine(views: list, obj: np.ndarray, K, dist, axis0: np.ndarray, centre0: np.ndarray,
-           lens: str = "k1k2") -> TurntableModel:
+           lens: str = "k1k2", free_angles: bool = False) -> TurntableModel:
     """Every corner of every view at once (scipy least_squares, OpenCV's projection): intrinsics,
     distortion, the axis and the board's one pose on the turntable (the turntable views differ only
     by the turntable's angle), and each hand-held view's pose. Far fewer unknowns than one free pose
     per view: the board's pose in each view is tied to the axis, which pins both."""
+    from dataclasses import replace
+
     import cv2
     from scipy.optimize import least_squares
     from .self_calibration import tangent_basis
@@ -384,8 +431,11 @@ def refine(views: list, obj: np.ndarray, K, dist, axis0: np.ndarray, centre0: np
     e1, e2 = tangent_basis(axis0)
     free = LENS_TERMS[lens]
     nd = len(free)
+    turned = [v for v in table if v is not ref] if free_angles else []  # their angles refined too
     x0 = np.concatenate([[K[0, 0], K[1, 1], K[0, 2], K[1, 2]], np.asarray(dist, float)[list(free)], [0.0, 0.0, 0.0, 0.0],
-                         ref.rvec, ref.tvec, *[np.concatenate([v.rvec, v.tvec]) for v in held]])
+                         ref.rvec, ref.tvec, *[np.concatenate([v.rvec, v.tvec]) for v in held],
+                         np.zeros(len(turned))])
+    nh = 6 * len(held)
     obj = np.asarray(obj, np.float64)
 
     def unpack(x):
@@ -397,15 +447,16 @@ def refine(views: list, obj: np.ndarray, K, dist, axis0: np.ndarray, centre0: np
         a = a / np.linalg.norm(a)
         c = centre0 + x[i + 2] * e1 + x[i + 3] * e2
         rv, tv = x[i + 4:i + 7], x[i + 7:i + 10]
-        hv = x[i + 10:].reshape(-1, 6)
-        return k, d, a, c, rv, tv, hv
+        hv = x[i + 10:i + 10 + nh].reshape(-1, 6)
+        da = dict(zip((v.frame.index for v in turned), x[i + 10 + nh:]))
+        return k, d, a, c, rv, tv, hv, da
 
     def residuals(x):
-        k, d, a, c, rv, tv, hv = unpack(x)
+        k, d, a, c, rv, tv, hv, da = unpack(x)
         r0 = cv2.Rodrigues(rv)[0]
         out = []
         for v in table:
-            ra = rotation_about_axis(v.frame.angle_deg - ref.frame.angle_deg, a)
+            ra = rotation_about_axis(v.frame.angle_deg + da.get(v.frame.index, 0.0) - ref.frame.angle_deg, a)
             r, t = ra @ r0, ra @ (tv - c) + c
             out.append(cv2.projectPoints(obj, cv2.Rodrigues(r)[0], t, k, d)[0].reshape(-1, 2) - v.corners)
         for v, h in zip(held, hv):
@@ -413,7 +464,9 @@ def refine(views: list, obj: np.ndarray, K, dist, axis0: np.ndarray, centre0: np
         return np.concatenate(out).ravel()
 
     sol = least_squares(residuals, x0, method="lm", x_scale="jac")
-    k, d, a, c, rv, tv, hv = unpack(sol.x)
+    k, d, a, c, rv, tv, hv, da = unpack(sol.x)
+    for v in turned:  # the refined angle is the view's angle from now on
+        v.frame = replace(v.frame, angle_deg=round(float(v.frame.angle_deg + da[v.frame.index]), 6))
     c = c - (c @ a) * a
     # the reference pose is unchanged by sliding the axis point along the axis: keep c as it is
     return TurntableModel(k, d, a, c, (cv2.Rodrigues(rv)[0], tv), ref.frame.angle_deg,

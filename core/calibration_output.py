@@ -208,7 +208,7 @@ def render_html(data: dict, result, root: Path, width: int, height: int, encodin
         score_rows.append(("distortion (px, largest wrong displacement)", _fmt(data["scores"]["distortion_px"]), "", ""))
     pictures = []
     for v in sorted(result.views, key=lambda v: -float(np.abs(v.residuals).max()))[:max_views]:
-        g = gray8(read_frame(root / v.frame.file, width, height, encoding))
+        g = gray8(read_frame(root / v.frame.file, width, height, encoding, result.orient))
         rms = float(np.sqrt((v.residuals ** 2).sum(axis=1).mean()))
         pictures.append(f"<figure style='display:inline-block;margin:4px'><img src='data:image/png;base64,"
                         f"{corner_picture(g, v)}'><figcaption>{html.escape(v.frame.file)} ({v.frame.kind}, "

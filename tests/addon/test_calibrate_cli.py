@@ -64,3 +64,14 @@ def test_scan_calibrate_and_calibration_together_are_refused(tmp_path, capsys):
     rc = cli.run(["scan", "suzanne", "--out", str(tmp_path / "s"), "--calibrate", "--calibration", "x.json"])
     assert rc == cli.EXIT_INPUT
     assert "expected one of them" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["calibrate", "--out", "CAL"], "expected MESH"),
+    (["calibrate", "suzanne", "--from", "fabscan", ".", "--out", "CAL"], "expected MESH"),
+    (["calibrate", "--from", "horus", ".", "--out", "CAL"], "unknown scanner 'horus'"),
+])
+def test_calibrate_takes_a_mesh_or_a_real_capture(argv, message, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert cli.run(argv) == cli.EXIT_INPUT
+    assert message in capsys.readouterr().err
