@@ -355,6 +355,9 @@ def capture_summary(jobs, engine: str) -> dict:
            "seconds_per_frame": round(float(np.mean(rest)), 3) if rest else None,
            "shader_compile_s": round(max(0.0, secs[0] - per_frame), 3) if len(secs) > 1 else None,
            "render_total_s": round(float(np.sum(secs)), 3)}
+    if engine.startswith("BLENDER_EEVEE") and secs:
+        from .render_device import render_device
+        out["device"] = render_device()
     if len(jobs) > 1:
         out["poses"] = [{"scan": j.scan_dir.name, "frames_rendered": r, "frames_reused": u,
                          "first_frame_s": round(js[0], 3) if js else None,

@@ -325,9 +325,10 @@ def _summary(report: dict, out: Path) -> str:
     if cap and cap.get("seconds_per_frame") is not None:
         compile_s = cap.get("shader_compile_s")
         lines.append(f"  capture: {cap['frames_rendered']} frames rendered, {cap['frames_reused']} reused, "
-                     f"{cap['seconds_per_frame']:.2f} s per frame ({cap['engine']}); the process's first frame "
-                     f"{cap['first_frame_s']:.1f} s" + (f" (about {compile_s:.1f} s of it shader compilation, paid once)"
-                                                        if compile_s is not None else ""))
+                     f"{cap['seconds_per_frame']:.2f} s per frame ({cap['engine']}"
+                     + (f" on {cap['device']}" if cap.get("device") else "")
+                     + f"); the process's first frame {cap['first_frame_s']:.1f} s"
+                     + (f" (about {compile_s:.1f} s of it shader compilation, paid once)" if compile_s is not None else ""))
         for p in cap.get("poses", []):
             if p["first_frame_s"] is not None:
                 lines.append(f"    {p['scan']}: {p['frames_rendered']} rendered, first frame {p['first_frame_s']:.2f} s, "

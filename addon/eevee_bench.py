@@ -21,6 +21,7 @@ from ..core.errors import InputError
 from ..core.images import read_raw
 from . import rig as rigmod
 from .capture import _quiet_stdout, reset_scene
+from .render_device import render_device
 
 
 def _blender_defaults(scene, geo):
@@ -355,17 +356,6 @@ def resolution_timing(preset: dict, percents=(30, 50, 60, 100), angles=(0.0, 37.
     rigmod.set_turntable_angle(0.0)
     return {"blender": bpy.app.version_string, "samples": int(cap.get("samples", 4)), "first_frame_s": round(first, 3),
             "resolutions": out}
-
-
-def render_device() -> str:
-    """The GPU (or software renderer) Blender's OpenGL draws with, as its driver names it, e.g.
-    'llvmpipe (LLVM 15.0.6, 256 bits)' for Mesa's software OpenGL or the card's name. Blender
-    picks the machine's GPU by itself where one is set up (EGL): nothing to change."""
-    try:
-        import gpu
-        return f"{gpu.platform.renderer_get()} ({gpu.platform.vendor_get()})"
-    except (ImportError, SystemError, RuntimeError, AttributeError) as exc:  # no GPU context yet
-        return f"unknown ({exc})"
 
 
 def scan_wait(preset_name: str, mesh_spec: str = "suzanne", sample: int = 3, progress_stream=None) -> dict:

@@ -25,6 +25,7 @@ def test_eevee_scan_end_to_end_and_resume(tmp_path, capsys):
     first = json.loads((out / "report.json").read_text())
     first_mesh = (out / "mesh.ply").read_bytes()
     assert first["capture"]["frames_rendered"] == 6
+    assert first["capture"]["device"] and not first["capture"]["device"].startswith("unknown")  # what Eevee drew on
     _assert_cloud_on_truth(out)
     scan = json.loads((out / "scan_00/scan.json").read_text())
     assert scan["render"]["engine"].startswith("BLENDER_EEVEE")

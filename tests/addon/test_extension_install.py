@@ -42,9 +42,9 @@ pytestmark = [
 ]
 
 # Imported by the scan and bundled as wheels: they must come from the extension's site-packages.
-BUNDLED_IMPORTS = ["scipy", "open3d", "matplotlib", "tifffile"]
+BUNDLED_IMPORTS = ["scipy", "open3d", "plotly", "tifffile"]
 # Top-level distributions of wheels the zip must carry (installed into the sandbox).
-BUNDLED_DIRS = ["scipy", "skimage", "tifffile", "imageio", "matplotlib", "pyvista", "open3d", "vtkmodules"]
+BUNDLED_DIRS = ["scipy", "skimage", "tifffile", "imageio", "matplotlib", "plotly", "cv2", "pyvista", "open3d", "vtkmodules"]
 # What Blender itself provides: allowed to come from outside the extension.
 BLENDER_PROVIDES = {"bpy", "numpy", "requests", "certifi", "charset_normalizer", "idna", "urllib3",
                     "zstandard", "cython", "Cython"}

@@ -89,7 +89,7 @@ def test_presets_load_into_the_settings_and_user_presets_round_trip(registered, 
     assert s.preset == "user:my scan"
     assert "user:my scan" in {i for i, _, _ in user_presets.preset_choices()}
     s.preset = "default"
-    assert s.frames == 400
+    assert s.frames == load_preset("default")["capture"]["frames"]
     assert bpy.ops.scanner.load_preset(name="user:my scan") == {"FINISHED"}
     assert (s.frames, s.poses, s.threshold) == (123, "auto", pytest.approx(0.1))
     with pytest.raises(RuntimeError, match="not usable as a file name"):
