@@ -5,13 +5,15 @@ the command line's loop and the UI's timer alike), then calibrated and scored as
 renderer's capture is (core.calibration_output.finish_simulated).
 
 The frames are core.calibration_capture's plan: the lit pattern frames with the scanner's LEDs on
-(the world's light raised to core.calibration_capture.LIT_AMBIENT, every laser off, the world
-itself not seen: a transparent film, black in the RGB frame; the plate's disc hidden for the
-hand-held views, which the plate would otherwise cut), the dark
+(the print glowing by its albedo x core.calibration_capture.LIT_AMBIENT, an even light that needs
+no light sampling, so Cycles' frames are as clean as Eevee's; every laser off; no background: a
+transparent film, black in the RGB frame; the plate's disc hidden for the hand-held views, which
+the plate would otherwise cut), the dark
 frames with one laser on in the rig's own ambient light; the scanned object is hidden meanwhile (a
 real scanner is calibrated with the plate empty) and everything is put back by finish() or
-cancel(). The lit frames render with at least `samples` samples (default CALIBRATION_SAMPLES): one
-sample aliases every corner to the pixel grid, and the corners' errors bias the principal point.
+cancel(). The lit frames render with at least `samples` samples (default CALIBRATION_SAMPLES) and
+the engines' default 1.5 px pixel filter: one sample, or no filter, aliases every corner to the
+pixel grid (0.3-0.4 px), and the corners' errors bias the calibration.
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ from .compat import node_tree
 
 BOARD = "Scanner Calibration Board"
 CALIBRATION_SAMPLES = 16  # render samples of the lit pattern frames (at least; the preset's if more)
+LIT_MIX = "Lit by the LEDs"  # the board material's mix: 0 the matte print (laser frames), 1 its glow (lit frames)
 
 
 def add_board(scene, pattern: ChessboardPattern) -> bpy.types.Object:
@@ -65,6 +68,17 @@ def add_board(scene, pattern: ChessboardPattern) -> bpy.types.Object:
     tex.interpolation = "Closest"
     tex.extension = "EXTEND"
     nt.links.new(tex.outputs["Color"], bsdf.inputs["Base Color"])
+    # the lit frames: the print glows by its albedo x LIT_AMBIENT (the LEDs' even light, as the
+    # analytic renderer's lit frames have it), no light sampled: no noise in Cycles either
+    glow = nt.nodes.new("ShaderNodeEmission")
+    glow.inputs["Strength"].default_value = LIT_AMBIENT
+    nt.links.new(tex.outputs["Color"], glow.inputs["Color"])
+    mix = nt.nodes.new("ShaderNodeMixShader")
+    mix.name = LIT_MIX
+    out = next(n for n in nt.nodes if n.type == "OUTPUT_MATERIAL")
+    nt.links.new(bsdf.outputs[0], mix.inputs[1])
+    nt.links.new(glow.outputs[0], mix.inputs[2])
+    nt.links.new(mix.outputs[0], out.inputs["Surface"])
     me.materials.append(mat)
     ob = bpy.data.objects.new(BOARD, me)
     rigmod.ensure_collection(scene).objects.link(ob)
@@ -87,6 +101,19 @@ def set_world_light(scene, level: float) -> None:
     bg = next((n for n in nt.nodes if n.type == "BACKGROUND"), None) if nt is not None else None
     if bg is not None:
         bg.inputs["Color"].default_value = (level, level, level, 1.0)
+
+
+LIT_FILTER_PX = 1.5  # the engines' default pixel filter (Blackman-Harris) width: each pixel integrates its area
+
+
+def _pixel_filters(scene) -> dict:
+    """{(owner, attribute): value} of the pixel filter widths the engines have (a 1-sample scan may
+    render unfiltered: a calibration's lit frames must not)."""
+    out = {}
+    for owner, name in ((scene.render, "filter_size"), (getattr(scene, "cycles", None), "filter_width")):
+        if owner is not None and hasattr(owner, name):
+            out[(owner, name)] = getattr(owner, name)
+    return out
 
 
 def _samples_attr(scene) -> tuple:
@@ -116,6 +143,7 @@ class CalibrationCapture:
         self.frames = capture_plan(self.plan, [la.id for la in self.lasers])
         holder, attr = _samples_attr(scene)
         self._samples = (holder, attr, getattr(holder, attr))
+        self._filters = _pixel_filters(scene)
         self.lit_samples = max(int(samples), int(getattr(holder, attr)))
         self._hidden = ob.hide_render
         self._transparent = scene.render.film_transparent
@@ -145,12 +173,14 @@ class CalibrationCapture:
         f = self.frames[self.index]
         holder, attr, preset_samples = self._samples
         t0 = time.perf_counter()
-        self.board.matrix_world = Matrix(frame_pose(self.pattern, f, self.geo.camera).tolist())
+        self.board.matrix_world = Matrix(frame_pose(self.pattern, f, self.geo.camera, self.plan.held_fill).tolist())
         lit = f.laser_id is None
         rigmod.set_turntable_angle(0.0)  # the board is posed by itself; the plate's disc is round
         rigmod.set_laser(not lit, f.laser_id)
-        set_world_light(self.scene, LIT_AMBIENT if lit else float(self.preset["rig"].get("ambient", 0.02)))
+        self.board.active_material.node_tree.nodes[LIT_MIX].inputs[0].default_value = 1.0 if lit else 0.0
         setattr(holder, attr, self.lit_samples if lit else preset_samples)
+        for (owner, name), value in self._filters.items():  # the lit frames integrate each pixel's area
+            setattr(owner, name, LIT_FILTER_PX if lit else value)
         # the LEDs light the board, not the world behind it: the camera sees no background in a lit frame
         self.scene.render.film_transparent = lit
         if self.disc is not None:  # a board held in front of the camera may reach down behind the plate
@@ -183,6 +213,8 @@ class CalibrationCapture:
         """The scene as it was: the board gone, the object shown, the rig's light, samples and lasers."""
         holder, attr, preset_samples = self._samples
         setattr(holder, attr, preset_samples)
+        for (owner, name), value in self._filters.items():
+            setattr(owner, name, value)
         self.scene.render.film_transparent = self._transparent
         if self.disc is not None:
             self.disc.hide_render = self._disc_hidden

@@ -20,9 +20,9 @@ the bottom row `origin_distance` above the plate, the face `offset` in front of 
 The plan (`capture_plan`), as FabScanPi's automatic calibration shoots it: a sweep of turntable
 angles with the pattern lit; at each angle facing the camera (|angle| <= `laser_max_deg`), after the
 pattern frame, one dark frame per laser with that laser on; then hand-held views for the
-intrinsics only: the board held tilted in front of the camera, at the image's corners and middle
-(as Horus' camera intrinsics are shot), which pin the lens distortion where the turntable views
-never reach.
+intrinsics only: the board held tilted in front of the camera, towards the image's corners and in
+its middle (as Horus' camera intrinsics are shot), which pin the focal length and the lens
+distortion where the turntable views never reach.
 """
 
 from __future__ import annotations
@@ -197,8 +197,13 @@ class CalibrationFrame:
                 "kind": self.kind, **({"held": list(self.held)} if self.held is not None else {})}
 
 
-HELD_VIEWS = ((-0.55, -0.5, 25.0, -20.0), (0.55, -0.5, -25.0, -20.0), (-0.55, 0.5, 25.0, 20.0),
-              (0.55, 0.5, -25.0, 20.0), (0.0, 0.0, 0.0, 30.0), (0.0, 0.0, 30.0, 0.0))
+# the board held towards the image's corners and in its middle, tilted, 0.6 of the image wide: a
+# board that fills more of the image pins the focal length (and with it the depth of every pose)
+# better, from its perspective; at 0.45 wide the focal length came out 0.05 % off at 960 x 540 and
+# the axis position 0.16 % of L, at 0.6 0.01-0.02 % and 0.04 %
+HELD_VIEWS = ((-0.3, -0.3, 25.0, -20.0), (0.3, -0.3, -25.0, -20.0), (-0.3, 0.3, 25.0, 20.0),
+              (0.3, 0.3, -25.0, 20.0), (0.0, 0.0, 0.0, 30.0), (0.0, 0.0, 30.0, 0.0))
+HELD_FILL = 0.6
 
 
 @dataclass(frozen=True)
@@ -210,7 +215,7 @@ class CapturePlan:
     sweep_deg: float = 60.0
     laser_max_deg: float = 30.0
     held: tuple = HELD_VIEWS
-    held_fill: float = 0.45  # the board's printed width over the image width in a hand-held view
+    held_fill: float = HELD_FILL  # the board's printed width over the image width in a hand-held view
     suffix: str = ".tif"
 
     def check(self) -> "CapturePlan":
@@ -243,7 +248,7 @@ def capture_plan(plan: CapturePlan, laser_ids=(0,)) -> list[CalibrationFrame]:
     return frames
 
 
-def handheld_pose(pattern: ChessboardPattern, camera, held: tuple, fill: float = 0.45) -> np.ndarray:
+def handheld_pose(pattern: ChessboardPattern, camera, held: tuple, fill: float = HELD_FILL) -> np.ndarray:
     """4x4 pattern frame -> turntable frame of a board held in front of the camera (see
     CalibrationFrame.held): its printed area `fill` of the image wide, facing the camera, then
     turned."""
@@ -262,7 +267,7 @@ def handheld_pose(pattern: ChessboardPattern, camera, held: tuple, fill: float =
     return np.asarray(camera.cam_to_table) @ m
 
 
-def frame_pose(pattern: ChessboardPattern, frame: CalibrationFrame, camera, fill: float = 0.45) -> np.ndarray:
+def frame_pose(pattern: ChessboardPattern, frame: CalibrationFrame, camera, fill: float = HELD_FILL) -> np.ndarray:
     """The board's pose (pattern frame -> turntable frame) in a frame of the plan."""
     if frame.held is not None:
         return handheld_pose(pattern, camera, frame.held, fill)
@@ -320,7 +325,7 @@ def board_image(camera, pose: np.ndarray, pattern: ChessboardPattern, radiance: 
 
 def render_capture(out_dir, frames: list, pattern: ChessboardPattern, camera, lasers: list, turntable,
                    effects=None, supersample: int = 3, stripe_sigma_px: float = 1.0, peak: float = 1.5,
-                   ambient: float = 0.02, held_fill: float = 0.45, progress=None) -> list[Path]:
+                   ambient: float = 0.02, held_fill: float = HELD_FILL, progress=None) -> list[Path]:
     """Render the frames into out_dir (their `file`s): the lit pattern frames by board_image, the
     laser frames by the analytic renderer with the board's albedo its squares; `effects`
     (core.sensor_effects.SensorEffects) as a scan applies them."""

@@ -263,7 +263,8 @@ def calibrate_mesh(mesh, out_dir, preset: dict, plan: CapturePlan = CapturePlan(
     plan = replace(plan, suffix=fx.suffix)
     frames = capture_plan(plan, [la.id for la in lasers])
     prog = Progress(len(frames), "frame", progress_stream, every=max(1, len(frames) // 10))
-    render_capture(out_dir, frames, pattern, geo.camera, lasers, geo.turntable, effects=fx, progress=prog)
+    render_capture(out_dir, frames, pattern, geo.camera, lasers, geo.turntable, effects=fx, held_fill=plan.held_fill,
+                   progress=prog)
     return finish_simulated(out_dir, frames, pattern, geo, preset, plan, placed.longest_axis, units, corners, lens,
                             {"object": object_name, "engine": "raycast"})
 

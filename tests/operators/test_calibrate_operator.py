@@ -1,6 +1,6 @@
-"""The Calibrate panel's operator (the same CalibrationCapture as `calibrate --engine eevee`): its
-scores in the panel's table, the scene put back, and "Use This Calibration" for the Scan. Tiny
-frames: the calibration's accuracy is docs/calibration.md's."""
+"""The Calibrate panel's operator (the same CalibrationCapture as `calibrate --engine eevee`; Cycles
+here, the faster on a CPU): its scores in the panel's table, the scene put back, and "Use This
+Calibration" for the Scan. Tiny frames: the calibration's accuracy is docs/calibration.md's."""
 
 import json
 
@@ -12,8 +12,8 @@ pytestmark = pytest.mark.render
 
 def _tiny(out):
     s = bpy.context.scene.turntable_scanner
-    s.preset, s.frames, s.resolution_percent, s.engine, s.poses = "quick", 4, 15, "eevee", "1"
-    s.calib_views, s.calib_sweep_deg, s.calib_held, s.calib_samples = 3, 30.0, False, 2
+    s.preset, s.frames, s.resolution_percent, s.engine, s.poses = "quick", 4, 15, "cycles", "1"
+    s.calib_views, s.calib_sweep_deg, s.calib_held, s.calib_samples = 3, 30.0, False, 16
     s.output_dir = str(out)
     return s
 
@@ -27,11 +27,12 @@ def test_calibrate_fills_the_table_and_the_scan_uses_it(registered, tmp_path, su
     assert s.calibration_file == str(cal) and cal.exists()
     rows = {r.name: r for r in s.calibration_scores}
     assert {"reprojection_rms_px", "fx_pct", "cx_px", "axis_deg", "laser_0_normal_deg", "distortion_px"} <= set(rows)
-    assert rows["reprojection_rms_px"].value < 0.4 and rows["reprojection_rms_px"].bar == pytest.approx(0.2)  # 2 samples: aliased corners
+    assert rows["reprojection_rms_px"].value < 0.2 and rows["reprojection_rms_px"].ok
     assert s.calib_status.startswith("Done") and not s.calib_running
     assert BOARD not in bpy.data.objects and not ob.hide_render  # the scene as it was
     data = json.loads(cal.read_text())
-    assert data["source"]["engine"] == "eevee" and len(data["frames"]) == 6
+    assert data["source"]["engine"] == "cycles" and len(data["frames"]) == 6
+    assert bpy.context.scene.cycles.samples == 1  # the Scan's samples back (the lit frames had 16)
 
     s.use_calibration = True
     assert bpy.ops.scanner.scan() == {"FINISHED"}
