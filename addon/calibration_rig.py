@@ -93,16 +93,6 @@ def remove_board() -> None:
             coll.remove(item)
 
 
-def set_world_light(scene, level: float) -> None:
-    """The world's uniform light (the rig's ambient, or the LEDs' for a lit pattern frame)."""
-    world = scene.world
-    world.color = (level, level, level)
-    nt = node_tree(world)
-    bg = next((n for n in nt.nodes if n.type == "BACKGROUND"), None) if nt is not None else None
-    if bg is not None:
-        bg.inputs["Color"].default_value = (level, level, level, 1.0)
-
-
 LIT_FILTER_PX = 1.5  # the engines' default pixel filter (Blackman-Harris) width: each pixel integrates its area
 
 
@@ -210,7 +200,7 @@ class CalibrationCapture:
             pass
 
     def restore(self) -> None:
-        """The scene as it was: the board gone, the object shown, the rig's light, samples and lasers."""
+        """The scene as it was: the board gone, the object shown, the rig's samples, filters and lasers."""
         holder, attr, preset_samples = self._samples
         setattr(holder, attr, preset_samples)
         for (owner, name), value in self._filters.items():
@@ -218,7 +208,6 @@ class CalibrationCapture:
         self.scene.render.film_transparent = self._transparent
         if self.disc is not None:
             self.disc.hide_render = self._disc_hidden
-        set_world_light(self.scene, float(self.preset["rig"].get("ambient", 0.02)))
         remove_board()
         self.ob.hide_render = self._hidden
         rigmod.set_turntable_angle(0.0)
