@@ -49,10 +49,10 @@ MESHES := suzanne $(addprefix tests/data/meshes/,bowl_birdBath_ggg.ply bust_demo
 	bust_nefertiti_hack.ply@+Y figurine_owl_ggg.ply skull_yahoojapan.ply@+Y vase_blackVase_ggg.ply)
 
 compare: setup
-	$(BIN)/turntable-scanner compare $(MESHES) --out out/compare
+	$(BIN)/turntable-scanner compare $(MESHES) --out out/compare --frames 400 --resolution 60
 
 meshers: setup
-	$(BIN)/turntable-scanner compare $(MESHES) --out out/compare --presets default \
+	$(BIN)/turntable-scanner compare $(MESHES) --out out/compare --frames 400 --resolution 60 --presets default \
 		--meshers poisson grid ball_pivoting alpha --table meshers
 
 # The benchmark: Suzanne in 3 poses x 400 frames at 1152x648 (analytic renderer; rendered once into
