@@ -400,6 +400,9 @@ def _scan(args) -> int:
     if args.calibration is not None and args.calibrate:
         raise InputError("--calibrate makes the calibration that --calibration names: expected one of them", None,
                          "--calibrate")
+    if args.calibration is not None or args.calibrate:
+        from ..core.calibration_output import check_one_rig
+        check_one_rig(preset, args.poses, args.calibration)
     if spread:
         from ..core import distribute
         steps = int(preset["capture"].get("frames", 400))

@@ -120,10 +120,12 @@ class ScanSession:
 
 
 def _check_calibration(path: Path, preset: dict) -> None:
-    """A calibration the scan can take: its file readable and its image the preset's size."""
+    """A calibration the scan can take: one pose (one rig), its file readable and its image the preset's size."""
     from ..core.calibration_output import load_calibration
     from ..core.errors import InputError
     from ..core.rig_geometry import image_size
+    from ..core.calibration_output import check_one_rig
+    check_one_rig(preset, path=path)
     camera, _, _, _ = load_calibration(path)
     w, h = image_size(preset)
     if (camera.width, camera.height) != (w, h):

@@ -293,6 +293,18 @@ def finish_simulated(out_dir, frames: list, pattern: ChessboardPattern, geo, pre
     return write_calibration(out_dir, result, pattern, frames, w, h, fx.encoding, units, scores, truth, source), result
 
 
+def check_one_rig(preset: dict, poses=None, path=None) -> None:
+    """A calibration holds for one rig: refuse a scan of several poses (`poses` as `scan --poses`,
+    default the preset's), whose every pose renders with a rig sized to the object as it lies in
+    that pose, before anything renders."""
+    from .poses import parse_spec
+    if parse_spec(preset["capture"].get("poses", 1) if poses is None else poses) != []:
+        raise InputError("a calibration holds for one rig, and each pose of a multi-pose scan renders with a rig "
+                         "sized to the object in that pose (its later poses would not register): expected "
+                         "--poses 1 with --calibration or --calibrate (the default preset scans in automatic poses)",
+                         path, "--poses")
+
+
 def apply_calibration(scan_dir, calibration) -> Scan:
     """Write a calibration into a scan directory's scan.json: its camera, lasers and turntable
     axis become the calibrated ones (the frames, their angles, the working volume stay), and the

@@ -29,7 +29,7 @@ def test_calibrate_writes_the_calibration_and_its_scores(cal):
 def test_scan_with_the_calibration_reconstructs_with_it(cal, tmp_path, capsys):
     out = tmp_path / "s"
     rc = cli.run(["scan", "suzanne", "--out", str(out), "--engine", "raycast", "--resolution", "25", "--frames", "40",
-                  "--calibration", str(cal / "calibration.json")])
+                  "--poses", "1", "--calibration", str(cal / "calibration.json")])
     assert rc in (cli.EXIT_OK, cli.EXIT_FLAGGED), capsys.readouterr().err
     scan = json.loads((out / "scan_00" / "scan.json").read_text())
     calibrated = json.loads((cal / "calibration.json").read_text())
@@ -42,9 +42,19 @@ def test_scan_with_the_calibration_reconstructs_with_it(cal, tmp_path, capsys):
 
 def test_a_calibration_of_another_image_size_is_refused(cal, tmp_path, capsys):
     rc = cli.run(["scan", "suzanne", "--out", str(tmp_path / "s"), "--engine", "raycast", "--resolution", "20",
-                  "--frames", "8", "--calibration", str(cal / "calibration.json")])
+                  "--frames", "8", "--poses", "1", "--calibration", str(cal / "calibration.json")])
     assert rc == cli.EXIT_INPUT
     assert "calibrate with the scan's preset and resolution" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("flags", [["--calibrate"], ["--calibration", "x.json"]])
+def test_a_calibration_of_a_multi_pose_scan_is_refused_before_any_frame(tmp_path, capsys, flags):
+    """Each pose's rig is sized to the object as it lies in that pose: one calibration is one rig."""
+    out = tmp_path / "s"
+    rc = cli.run(["scan", "suzanne", "--out", str(out), "--engine", "raycast", "--frames", "8", "--poses", "auto", *flags])
+    assert rc == cli.EXIT_INPUT
+    assert "expected --poses 1 with --calibration or --calibrate" in capsys.readouterr().err
+    assert not (out / "scan_00").exists()
 
 
 def test_scan_calibrate_calibrates_its_own_rig_first(tmp_path, capsys):

@@ -59,6 +59,24 @@ def test_a_calibration_of_another_size_is_refused_before_the_scan_renders(regist
     assert not list((tmp_path / "ui").glob("scan_00/frames/*"))
 
 
+def test_a_calibration_with_automatic_poses_is_refused_before_the_scan_renders(registered, tmp_path, suzanne):
+    """One calibration is one rig; each pose of a multi-pose scan has its own."""
+    from turntable_scanner.core.calibration_output import FORMAT, VERSION, rig_blocks
+    from turntable_scanner.core.scan_format import Camera, Laser, Turntable
+    import numpy as np
+    suzanne()
+    s = _tiny(tmp_path / "ui")
+    s.poses = "auto"
+    blocks = rig_blocks(Camera(100, 50, 100.0, 100.0, 50.0, 25.0, (0.0,) * 5, np.eye(4)),
+                        [Laser(0, np.array([1.0, 0.0, 0.0]), np.array([1.0, 0.0, 0.0]))], Turntable(1.0, 1.0))
+    cal = tmp_path / "calibration.json"
+    cal.write_text(json.dumps({"format": FORMAT, "version": VERSION, "units": "m", **blocks}))
+    s.calibration_file, s.use_calibration = str(cal), True
+    with pytest.raises(RuntimeError, match="expected --poses 1"):
+        bpy.ops.scanner.scan()
+    assert not list((tmp_path / "ui").glob("scan_00/frames/*"))
+
+
 def test_calibrate_without_a_mesh_reports_an_error(registered):
     from turntable_scanner.addon.capture import reset_scene
     reset_scene()
