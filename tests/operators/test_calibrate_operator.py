@@ -41,18 +41,23 @@ def test_calibrate_fills_the_table_and_the_scan_uses_it(registered, tmp_path, su
     assert s.forward_pct > 0
 
 
-def test_a_calibration_of_another_size_is_refused_before_the_scan_renders(registered, tmp_path, suzanne):
+def _small_calibration(path):
+    """A calibration.json of a 100x50 camera: readable, and of another size than any scan here."""
     import numpy as np
     from turntable_scanner.core.calibration_output import FORMAT, VERSION, rig_blocks
     from turntable_scanner.core.scan_format import Camera, Laser, Turntable
-    suzanne()
-    s = _tiny(tmp_path / "ui")
     m = np.eye(4)
     m[2, 3] = -5.0
     blocks = rig_blocks(Camera(100, 50, 100.0, 100.0, 50.0, 25.0, (0.0,) * 5, m),
                         [Laser(0, np.array([1.0, 0.0, 0.0]), np.array([1.0, 0.0, 0.0]))], Turntable(1.0, 1.0))
-    cal = tmp_path / "calibration.json"
-    cal.write_text(json.dumps({"format": FORMAT, "version": VERSION, "units": "m", **blocks}))
+    path.write_text(json.dumps({"format": FORMAT, "version": VERSION, "units": "m", **blocks}))
+    return path
+
+
+def test_a_calibration_of_another_size_is_refused_before_the_scan_renders(registered, tmp_path, suzanne):
+    suzanne()
+    s = _tiny(tmp_path / "ui")
+    cal = _small_calibration(tmp_path / "calibration.json")
     s.calibration_file, s.use_calibration = str(cal), True
     with pytest.raises(RuntimeError, match="calibrated for 100x50 frames"):
         bpy.ops.scanner.scan()
@@ -60,17 +65,12 @@ def test_a_calibration_of_another_size_is_refused_before_the_scan_renders(regist
 
 
 def test_a_calibration_with_automatic_poses_is_refused_before_the_scan_renders(registered, tmp_path, suzanne):
-    """One calibration is one rig; each pose of a multi-pose scan has its own."""
-    from turntable_scanner.core.calibration_output import FORMAT, VERSION, rig_blocks
-    from turntable_scanner.core.scan_format import Camera, Laser, Turntable
-    import numpy as np
+    """One calibration is one rig; each pose of a multi-pose scan has its own (refused before the
+    calibration's image size is even looked at)."""
     suzanne()
     s = _tiny(tmp_path / "ui")
     s.poses = "auto"
-    blocks = rig_blocks(Camera(100, 50, 100.0, 100.0, 50.0, 25.0, (0.0,) * 5, np.eye(4)),
-                        [Laser(0, np.array([1.0, 0.0, 0.0]), np.array([1.0, 0.0, 0.0]))], Turntable(1.0, 1.0))
-    cal = tmp_path / "calibration.json"
-    cal.write_text(json.dumps({"format": FORMAT, "version": VERSION, "units": "m", **blocks}))
+    cal = _small_calibration(tmp_path / "calibration.json")
     s.calibration_file, s.use_calibration = str(cal), True
     with pytest.raises(RuntimeError, match="expected --poses 1"):
         bpy.ops.scanner.scan()
