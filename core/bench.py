@@ -211,7 +211,9 @@ def run_bench(mesh: TriMesh, out_dir, spec: dict, presets=("default", "report-20
     bench = {"format": BENCH_FORMAT, "version": BENCH_VERSION, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
              "machine": {**machine_info(), "threads_used": os.cpu_count()}, "workload": winfo, "presets": results,
              "ratio_report2020_over_default": ratio, "ratio_rounds": ratios, "in_process_frame": frame_cost, "evaluate": ev,
-             "eevee": eevee, "user_wait": bench_wait, "report_2020_published": REPORT_2020_PUBLISHED}
+             "eevee": eevee, "user_wait": bench_wait, "report_2020_published": REPORT_2020_PUBLISHED,
+             # the render wait of a scan with the dense and the default presets (bench --eevee), and their ratio
+             "wait": (eevee or {}).get("wait"), "wait_ratio": ((eevee or {}).get("wait") or {}).get("wait_ratio")}
     write_json_atomic(out_dir / "bench.json", bench)
     (out_dir / "bench.md").write_text(markdown(bench))
     return bench

@@ -24,10 +24,21 @@ def test_tiny_bench_writes_every_stage_and_reuses_its_workload(tmp_path):
     assert bench["evaluate"]["truth_faces"] > 5000 and bench["evaluate"]["seconds"] > 0
     assert "| default |" in (out / "bench.md").read_text()
     assert bench["ratio_rounds"] == [round(bench["presets"][1]["reconstruct_s"] / bench["presets"][0]["reconstruct_s"], 3)]
+    assert bench["wait"] is None and bench["wait_ratio"] is None  # no Eevee timing yet
+    # an earlier `bench --eevee(-only)`'s eevee.json is reused: its wait and wait_ratio reach bench.json
+    def entry(preset, frames, per_frame):
+        return {"preset": preset, "object": "suzanne", "poses": 3, "frames_per_pose": frames, "frames": 3 * frames,
+                "image": [960, 540], "samples": 1, "seconds_per_frame_by_pose": [per_frame] * 3,
+                "seconds_per_frame": per_frame, "shader_compile_s": 1.0, "render_s": 1.0 + 3 * frames * per_frame,
+                "device": "llvmpipe"}
+    wait = {"before": entry("dense", 400, 4.0), "after": entry("default", 200, 1.0), "wait_ratio": 7.98}
+    (out / "eevee.json").write_text(json.dumps({"wait": wait}))
     # rounds: the presets in turn, each preset's median round and the median of the rounds' ratios
     assert cli.run(["bench", "--tiny", "--out", str(out), "--rounds", "3"]) == cli.EXIT_OK
     bench = json.loads((out / "bench.json").read_text())
     assert bench["workload"]["reused"] is True
+    assert bench["wait"] == wait and bench["wait_ratio"] == 7.98
+    assert bench["user_wait"]["render_s"] == 601.0  # the default's measured wait, with this run's reconstruction
     default, report = bench["presets"]
     assert len(default["rounds_s"]) == len(report["rounds_s"]) == 3
     assert default["reconstruct_s"] == sorted(default["rounds_s"])[1]
