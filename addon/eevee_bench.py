@@ -391,7 +391,9 @@ def _scan_wait_child(preset_name: str, mesh_spec: str, sample: int, out_dir: str
     preset = load_preset(preset_name)
     cap = preset["capture"]
     frames = int(cap.get("frames", 400))
-    steps = range(0, frames, max(1, frames // max(1, int(sample))))
+    # at least two frames a pose: the process's first frame holds the shader compilation, and a
+    # pose's seconds a frame are the median of its frames after the process's first
+    steps = range(0, frames, max(1, frames // max(2, int(sample))))
     t0 = time.perf_counter()
     done = scan_file(mesh_spec, out_dir, preset, reconstruct=False, steps=steps)
     wall = time.perf_counter() - t0
@@ -445,7 +447,7 @@ def eevee_account(mesh_spec: str = "suzanne", tiny: bool = False, progress_strea
                                                  formats=FORMATS[:2] if tiny else FORMATS, progress_stream=progress_stream)
     eevee["resolutions"] = resolution_timing(preset, percents=(10,) if tiny else (30, 50, 60, 100),
                                              angles=(0.0,) if tiny else (0.0, 37.0), progress_stream=progress_stream)
-    eevee["wait"] = wait_comparison("dense", "default", mesh_spec, sample=1 if tiny else 3,
+    eevee["wait"] = wait_comparison("dense", "default", mesh_spec, sample=2 if tiny else 3,
                                     progress_stream=progress_stream)
     eevee["created"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
     return eevee
