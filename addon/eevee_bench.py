@@ -79,10 +79,10 @@ def _probe(res):
 
 def _hard_sheet(scene, geo):
     """The laser as a hard-edged sheet 3 px thick (the dense preset's), instead of the rig's."""
-    import math
+    from ..core.rig_geometry import sheet_scale_x
     for ob in rigmod.laser_objects():
-        ob.data.spot_blend = 0.0
-        ob.scale = (3.0 / (2.0 * geo.camera.fx * math.tan(geo.spot_size_rad / 2.0)), 1.0, 1.0)
+        rigmod.shape_sheet(ob, geo, blend=0.0, scale_x=sheet_scale_x(3.0, geo.camera.fx, geo.spot_size_rad),
+                           scale_y=1.0)
 
 
 def _object_border(scene, geo):
@@ -130,10 +130,8 @@ VARIANTS = (
 
 def _restore(scene, geo) -> None:
     """The render configuration and the lasers as the rig made them (a variant changes both)."""
-    for ob, k in zip(rigmod.laser_objects(), range(len(geo.lasers or (geo.laser,)))):
-        ob.data.spot_blend = geo.laser_blend
-        ob.data.spot_size = geo.spot_size_rad
-        ob.scale = (geo.laser_scale_x, geo.laser_scale_y, 1.0)
+    for ob in rigmod.laser_objects():
+        rigmod.shape_sheet(ob, geo)
     r = scene.render
     r.use_border = False
     r.filter_size = 1.5
@@ -386,6 +384,7 @@ def scan_wait(preset_name: str, mesh_spec: str = "suzanne", sample: int = 3, pro
 def _scan_wait_child(preset_name: str, mesh_spec: str, sample: int, out_dir: str, result: str) -> None:
     import json
     from ..core.presets import load_preset
+    from ..core.rig_geometry import image_size
     from ..core.scan_format import write_json_atomic
     from .capture import CHUNK_DIR, scan_file
     preset = load_preset(preset_name)
@@ -408,17 +407,12 @@ def _scan_wait_child(preset_name: str, mesh_spec: str, sample: int, out_dir: str
     render = compile_s + sum(frames * s for s in per_pose)
     write_json_atomic(Path(result), {
         "preset": preset["name"], "object": mesh_spec, "poses": len(poses), "frames_per_pose": frames,
-        "frames": frames * len(poses), "image": list(_image(preset)), "samples": int(cap.get("samples", 4)),
+        "frames": frames * len(poses), "image": list(image_size(preset)), "samples": int(cap.get("samples", 4)),
         "engine": cap.get("engine", "eevee"), "sampled_frames_per_pose": len(steps),
         "seconds_per_frame_by_pose": [round(s, 3) for s in per_pose],
         "seconds_per_frame": round(float(np.mean(per_pose)), 3), "first_frame_s": round(first, 3),
         "shader_compile_s": round(compile_s, 2), "render_s": round(render, 1), "sampling_wall_s": round(wall, 1),
         "device": render_device(), "blender": bpy.app.version_string})
-
-
-def _image(preset: dict):
-    from ..core.rig_geometry import image_size
-    return image_size(preset)
 
 
 def wait_comparison(before: str = "dense", after: str = "default", mesh_spec: str = "suzanne", sample: int = 3,

@@ -221,14 +221,12 @@ def apply_rig(scene, ob: bpy.types.Object, preset: dict) -> RigGeometry:
         light = bpy.data.lights.get(name) or bpy.data.lights.new(name, "SPOT")
         light.color = la.color
         light.energy = geo.laser_power_w
-        light.spot_size = geo.spot_size_rad
-        light.spot_blend = geo.laser_blend
         light.shadow_soft_size = 0.0
         light.use_shadow = True
         laser = bpy.data.objects.get(name) or bpy.data.objects.new(name, light)
         _link(coll, laser)
         laser.matrix_world = Matrix(lm.tolist())
-        laser.scale = (geo.laser_scale_x, geo.laser_scale_y, 1.0)
+        shape_sheet(laser, geo)
         laser["laser_id"] = int(la.id)
         _laser_sheet(coll, laser, geo, float(np.linalg.norm(la.point - np.array([0.0, 0.0, height / 2]))),
                      LASER_SHEET if k == 0 else f"{LASER_SHEET} {k + 1}")
@@ -251,6 +249,16 @@ def apply_rig(scene, ob: bpy.types.Object, preset: dict) -> RigGeometry:
         world.probe_resolution = "128"  # faster Eevee world lighting; the laser is direct light
     configure_render(scene, preset, w, h)
     return geo
+
+
+def shape_sheet(laser, geo: RigGeometry, blend: float | None = None, scale_x: float | None = None,
+                scale_y: float | None = None) -> None:
+    """The laser's sheet: the spot's cone, its blend (hard-edged to smooth across) and its scale
+    (thin along local X, spread along the fan's Y), as `geo` has them unless given."""
+    laser.data.spot_size = geo.spot_size_rad
+    laser.data.spot_blend = geo.laser_blend if blend is None else blend
+    laser.scale = (geo.laser_scale_x if scale_x is None else scale_x,
+                   geo.laser_scale_y if scale_y is None else scale_y, 1.0)
 
 
 def laser_name(k: int) -> str:

@@ -115,8 +115,7 @@ def build_rig(radius: float, height: float, image_w: int, image_h: int, rig: dic
         # fan too: spreading the cone along the sheet (local Y) keeps the whole fan at full
         # intensity while the thin direction (local X) carries the profile.
         scale_y = SHEET_SPREAD
-    # Sheet thickness at the object = stripe_width_px image pixels: 2 d tan(spot/2) sx = w_px d / fx.
-    scale_x = float(rig.get("stripe_width_px", 3.0)) / (2.0 * fx * math.tan(spot / 2.0))
+    scale_x = sheet_scale_x(float(rig.get("stripe_width_px", 3.0)), fx, spot)
     # A Blender spot of power P gives a Lambertian surface of albedo rho a radiance of
     # P rho cos(theta) / (4 pi^2 d^2) (measured); laser_irradiance E sets P = 4 pi d^2 E.
     power = 4.0 * math.pi * dist ** 2 * float(rig.get("laser_irradiance", 6.0))
@@ -131,6 +130,12 @@ def build_rig(radius: float, height: float, image_w: int, image_h: int, rig: dic
     turntable = Turntable(radius=radius * tmargin, height=height * tmargin)
     return RigGeometry(camera, laser, turntable, lm, spot, scale_x, power, focal, sensor, radius * tmargin, lasers,
                        matrices, scale_y, blend)
+
+
+def sheet_scale_x(width_px: float, fx: float, spot_rad: float) -> float:
+    """The spot's scale along its local X that makes the sheet `width_px` image pixels thick, edge
+    to edge, at the object: 2 d tan(spot/2) sx = width_px d / fx."""
+    return width_px / (2.0 * fx * math.tan(spot_rad / 2.0))
 
 
 def _light_matrix(lpos: np.ndarray, lx: np.ndarray, shine: np.ndarray) -> np.ndarray:
