@@ -17,7 +17,7 @@ from .images import RawFrame, read_raw
 from .progress import Progress
 from .scan_format import Scan
 from .timing import StageTimer
-from .triangulate import axial_radial, inside_volume, triangulate
+from .triangulate import axial_radial, inside_volume, to_object_frame, triangulate
 from .validate import FrameChecks
 
 
@@ -150,7 +150,13 @@ class CloudBuilder:
                 pts, ok, eye = triangulate(u, rows + 0.5, angle, self.scan.camera, laser, self.scan.turntable)
                 inside = inside_volume(pts, self.scan.turntable, self.floor)
                 above = axial_radial(pts, self.scan.turntable)[0] > self.floor
-                self.checks.points(above.sum(), (above & ~inside).sum())
+                outside = above & ~inside
+                self.checks.points(above.sum(), outside.sum())
+                if outside.any():  # background or object? (core.background; FrameChecks.summary decides)
+                    table = to_object_frame(pts, -angle[ok], self.scan.turntable)  # before the turn is undone
+                    uv = np.column_stack([u[ok], rows[ok]])
+                    self.checks.outside.add(table[outside], uv[outside], index[ok][outside], uv[inside],
+                                            index[ok][inside], laser.id, int(self.settings.get("pixel_skip", 1)))
                 n = int(inside.sum())
                 if n:
                     self._parts.append((pts[inside], eye[inside], conf[ok][inside], np.full(n, laser.id, np.int16),

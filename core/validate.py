@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .background import OutsidePoints
 from .errors import InputError
 
 MAX_FACES = 2_000_000
@@ -336,6 +337,7 @@ class FrameChecks:
     problems: list = field(default_factory=list)
     points_above_floor: int = 0
     points_outside: int = 0
+    outside: OutsidePoints = field(default_factory=OutsidePoints)  # those points, for the background test
     stripe_points: dict = field(default_factory=dict)  # laser id -> [(frame index, stripe points)], in frame order
 
     def frame(self, frame, path, image, stripes: int, color=(1.0, 0.0, 0.0), saturated: float | None = None,
@@ -400,14 +402,25 @@ class FrameChecks:
         for kind, frames in by_kind.items():
             what = "saturated" if kind == "saturated" else "without a laser stripe where one was expected"
             flags.append(f"{len(frames)} of {len(scan.frames)} frames {what}: {_frame_list(frames)}")
-        frac = self.points_outside / max(1, self.points_above_floor)
+        frames_per_laser = {lid: len(seq) for lid, seq in self.stripe_points.items()}
+        background = int(self.outside.background(frames_per_laser, scan.turntable).sum())
+        on_object = self.points_outside - background
+        frac = on_object / max(1, self.points_above_floor - background)
         if frac > OUTSIDE_TURNTABLE_FRACTION:
             flags.append(f"{100 * frac:.1f} % of the stripe points lie outside the turntable's working cylinder "
                          f"(scan.json turntable.radius {scan.turntable.radius:.4g}, height "
                          f"{scan.turntable.height:.4g}) and were dropped: the object is larger than the "
-                         f"turntable; expected under {100 * OUTSIDE_TURNTABLE_FRACTION:.0f} %")
-        out = {"frames": problems, "points_outside_turntable": self.points_outside,
-               "points_above_floor": self.points_above_floor, "flags": flags}
+                         f"turntable (those points turn with it, or join its inside part); expected under "
+                         f"{100 * OUTSIDE_TURNTABLE_FRACTION:.0f} %: give scan.json a larger turntable.radius/height "
+                         "if the scanner's plate allows, or scan a smaller object")
+        out = {"frames": problems, "points_outside_turntable": on_object,
+               "points_above_floor": self.points_above_floor - background, "points_background": background,
+               "flags": flags}
+        if background:
+            out["background_why"] = (
+                "stripe points outside the working cylinder that do not turn with the turntable (at one place in "
+                f"at least {100 * self.outside.settings.static_fraction:.0f} % of a laser's frames) and are not "
+                "joined to the object: the laser on the scanner's walls, housing or base; dropped, not flagged")
         if expected_misses:
             out["frames_without_stripe_expected"] = {
                 "frames": expected_misses,
