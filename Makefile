@@ -67,7 +67,8 @@ bench: setup
 # the seven meshes above and the procedural objects (core/procedural.py, written to out/objects).
 # Each object's exit code goes to out/poses/NAME/exit_code (3: flagged; the table shows it).
 POSES_CAPTURE := --engine raycast --poses auto --frames 400 --resolution 50
-PROCEDURAL := vase_revolution vase_ribbed20 column_fluted12_knob bar_lying relief_plaque shell_open
+PROCEDURAL := vase_revolution vase_ribbed20 vase_ribbed10_uneven vase_revolution_mark column_fluted12_knob bar_lying \
+	relief_plaque shell_open
 
 poses: setup
 	$(BIN)/python tools/procedural_objects.py out/objects $(PROCEDURAL)

@@ -3,6 +3,10 @@ stress registration and meshing, generated in code so any session can rebuild th
 
 - `vase_revolution`: a closed vase, a body of revolution (every turn about its axis is a symmetry);
 - `vase_ribbed20`: the same kind of vase with 20 ribs (20-fold rotational symmetry);
+- `vase_ribbed10_uneven`: the vase with 10 ribs not all alike (depths and widths differ a little
+  from rib to rib, as on a real moulded or hand-made vessel): nearly 10-fold symmetric;
+- `vase_revolution_mark`: the vase of revolution with one small mark on its wall (a shallow bump,
+  as a chip or a maker's mark on a lathe-turned piece): nearly a body of revolution;
 - `column_fluted12_knob`: a 12-fold fluted column with one small knob that breaks the symmetry;
 - `bar_lying`: a long thin bar (6:1) with an elliptic section and two bumps, lying down;
 - `relief_plaque`: a flat plaque with a relief (bumps, a ridge, a groove) on its top;
@@ -110,6 +114,42 @@ def vase_ribbed(ribs: int = 20, depth: float = 0.06, spacing: float = SPACING) -
     lo, hi = _wall_span(*side)
     return lathe(*_closed_profile(*side), radial=lambda th, s: 1.0 + depth * _wall_weight(s, lo + 0.03, hi - 0.03)
                  * np.abs(np.cos(0.5 * ribs * th)) ** 0.5, spacing=spacing)
+
+
+def vase_ribbed_uneven(ribs: int = 10, depth: float = 0.06, spread: float = 0.15, seed: int = 7,
+                       spacing: float = SPACING) -> TriMesh:
+    """The vase with `ribs` ribs that are not all alike: each rib's depth differs from `depth` by up
+    to `spread` of it and the ribs' widths by up to about `spread` (the angle is warped, a smooth
+    monotonic map), from a fixed seed. Only the identity places the same surface."""
+    rng = np.random.default_rng(seed)
+    depths = depth * (1.0 + spread * rng.uniform(-1.0, 1.0, ribs))
+    phase = rng.uniform(0.0, 2 * np.pi, 2)
+    side = _vase_side()
+    lo, hi = _wall_span(*side)
+
+    def radial(th, s):
+        # warped angle: d(warp)/d(theta) = 1 + spread (cos + cos 2) / 2 stays positive
+        warp = th + 0.5 * spread * (np.sin(th + phase[0]) + 0.5 * np.sin(2 * th + phase[1]))
+        k = np.floor((warp % (2 * np.pi)) * ribs / (2 * np.pi)).astype(int) % ribs
+        return 1.0 + depths[k] * _wall_weight(s, lo + 0.03, hi - 0.03) * np.abs(np.sin(0.5 * ribs * warp)) ** 0.5
+    return lathe(*_closed_profile(*side), radial=radial, spacing=spacing)
+
+
+def vase_revolution_mark(height_m: float = 0.0015, width_m: float = 0.004, spacing: float = SPACING) -> TriMesh:
+    """The vase of revolution with one mark: a Gaussian bump `height_m` high, `width_m` sigma, on
+    the wall at 40 % of its height (0.8 % of the vase's height: a chip, a maker's mark)."""
+    side = _vase_side()
+    lo, hi = _wall_span(*side)
+    at = lo + 0.4 * (hi - lo)
+    pr, pz = _closed_profile(*side)
+    arc_len = float(np.sum(np.hypot(np.diff(pr), np.diff(pz))))
+    r_at = float(np.interp(0.4, np.linspace(0, 1, len(side[0])), side[0]))
+
+    def radial(th, s):
+        d_th = np.angle(np.exp(1j * th))
+        ds = (s - at) * arc_len  # profile position to metres along the wall
+        return 1.0 + (height_m / r_at) * np.exp(-((d_th * r_at) ** 2 + ds ** 2) / (2 * width_m ** 2))
+    return lathe(pr, pz, radial=radial, spacing=spacing)
 
 
 def column_fluted_knob(flutes: int = 12, knob: bool = True, spacing: float = SPACING) -> TriMesh:
@@ -240,6 +280,8 @@ def stepped_blocks() -> TriMesh:
 OBJECTS = {
     "vase_revolution": vase_revolution,
     "vase_ribbed20": vase_ribbed,
+    "vase_ribbed10_uneven": vase_ribbed_uneven,
+    "vase_revolution_mark": vase_revolution_mark,
     "column_fluted12_knob": column_fluted_knob,
     "bar_lying": bar_lying,
     "relief_plaque": relief_plaque,

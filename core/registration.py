@@ -439,43 +439,79 @@ def surface_difference(points: np.ndarray, normals: np.ndarray, m_a: np.ndarray,
     return out
 
 
-def compare_placements(src: PoseCloud, tgt: PoseCloud, m_a: np.ndarray, m_b: np.ndarray, tol: float, L: float) -> tuple[str, float]:
+@dataclass
+class Placements:
+    """What compare_placements found: `verdict` 'same' (the two place the same surface within
+    `tol`), 'a' or 'b' (the data prefers that one where they differ), 'different' (the reference
+    does not tell them apart); `worst` the largest local difference between them; where they differ
+    (`patch` points of the source cloud), the median distance of the reference from each one's
+    surface (`to_a`, `to_b`) and the fraction of the patch the reference sees (`seen`)."""
+    verdict: str
+    worst: float
+    patch: int = 0
+    to_a: float = float("nan")
+    to_b: float = float("nan")
+    seen: float = 0.0
+
+    def as_dict(self, L: float, kept: str = "a") -> dict:
+        """The evidence, % of L, from the side of placement `kept` ('a' or 'b'): the reference's
+        median distance from its surface and from the other's."""
+        near, far = (self.to_a, self.to_b) if kept == "a" else (self.to_b, self.to_a)
+        pct = (lambda x: None if not np.isfinite(x) else round(100.0 * x / L, 4))
+        return {"patch_points": self.patch, "difference_pct_L": pct(self.worst), "seen": round(self.seen, 3),
+                "reference_to_kept_pct_L": pct(near), "reference_to_other_pct_L": pct(far)}
+
+    def words(self, L: float, kept: str = "a") -> str:
+        e = self.as_dict(L, kept)
+        where = f"where the surfaces they place differ ({self.patch} points, up to {e['difference_pct_L']:.2f} % of L apart)"
+        if e["reference_to_kept_pct_L"] is None:
+            return f"{where} the reference sees {100 * self.seen:.0f} % of that patch (needs half)"
+        return (f"{where} the reference lies {e['reference_to_kept_pct_L']:.3f} % of L from the kept one's surface "
+                f"and {e['reference_to_other_pct_L']:.3f} % from the other's (medians)")
+
+
+def compare_placements(src: PoseCloud, tgt: PoseCloud, m_a: np.ndarray, m_b: np.ndarray, tol: float, L: float,
+                       same_side: bool = True) -> Placements:
     """Whether the source cloud placed by m_a and by m_b gives the same surface within `tol`, both
-    ways, on the cloud at the finest ICP voxel; where it does not, what the reference says there.
-    Returns (verdict, the largest local difference found): 'same'; 'a' or 'b' when the reference
-    contradicts only the other placement where the two differ (a small feature breaking a near
-    symmetry decides: the reference has plain surface where that placement puts the feature);
-    'different' when it contradicts both or neither (it does not see what tells them apart)."""
+    ways, on the cloud at the finest ICP voxel; where it does not (a patch of at least SAME_K
+    points), which one the reference prefers there: each patch point's distance to the reference
+    under either placement (point-to-plane, the nearest reference point within the overlap distance
+    facing the same side; none: the overlap distance), and the median of their difference. The
+    placements are at least `tol` apart on the patch, so the right one is nearer by about that much
+    and a reference between the two by nothing: the data prefers a placement when it is nearer by
+    more than half of `tol` at the median (a small feature breaking a near symmetry, ribs not all
+    alike), and tells them apart not at all when it sees under half of the patch or is as near to
+    either ('different')."""
     p, n = src.down(ICP_LEVELS[-1][0] * L)
     overlap = SAME_OVERLAP * FINAL_DISTANCE * L
-    worst, claims = 0.0, []
+    worst, patch = 0.0, np.zeros(len(p), bool)
     for x, y in ((m_b, m_a), (m_a, m_b)):  # the points the placement by y puts off the surface placed by x
         diff = surface_difference(p, n, x, y, overlap)
         fin = diff[np.isfinite(diff)]
         if len(fin) < MIN_FITNESS * len(p):  # too little overlap to compare: not shown to be the same
-            return "different", float("inf")
+            return Placements("different", float("inf"))
         worst = max(worst, float(np.sort(fin)[-min(SAME_K, len(fin))]))  # the SAME_K-th largest
         big = np.isfinite(diff) & (diff > tol)
-        claims.append(big if big.sum() >= SAME_K else None)
-    if claims[0] is None and claims[1] is None:
-        return "same", worst
+        if big.sum() >= SAME_K:
+            patch |= big
+    if not patch.any():
+        return Placements("same", worst)
     tgt_p, tgt_n = tgt.down(ICP_LEVELS[-1][0] * L)
     tree = cKDTree(tgt_p)
-    contradicted = []
-    for m, claim in zip((m_a, m_b), claims):  # what this placement puts where the other has none, vs the reference
-        if claim is None:
-            contradicted.append(False)
-            continue
-        q = apply(m, p[claim])
-        d, j = tree.query(q, distance_upper_bound=overlap, workers=_workers(len(q)))
-        ok = np.isfinite(d)
-        r = np.abs(np.einsum("ij,ij->i", q[ok] - tgt_p[j[ok]], tgt_n[j[ok]]))
-        # the reference sees the surface there (most of the claim has a reference point near) and
-        # it is elsewhere (at the median, farther than tol); unseen or confirmed: not contradicted
-        far = np.concatenate([r > tol, np.ones((~ok).sum(), bool)])
-        contradicted.append(ok.mean() >= 0.5 and far.mean() > 0.5)
-    verdict = {(False, True): "a", (True, False): "b"}.get(tuple(contradicted), "different")
-    return verdict, worst
+    dist, seen = [], np.zeros(int(patch.sum()), bool)
+    for m in (m_a, m_b):
+        q = apply(m, p[patch])
+        ok, j = matches(q, tree, tgt_n, overlap, n[patch] @ m[:3, :3].T if same_side else None)
+        r = np.full(len(q), overlap)
+        r[ok] = np.abs(np.einsum("ij,ij->i", q[ok] - tgt_p[j[ok]], tgt_n[j[ok]]))
+        dist.append(r)
+        seen |= ok
+    if seen.mean() < 0.5:
+        return Placements("different", worst, int(patch.sum()), seen=float(seen.mean()))
+    to_a, to_b = float(np.median(dist[0][seen])), float(np.median(dist[1][seen]))
+    lead = float(np.median(dist[1][seen] - dist[0][seen]))  # > 0: the reference is nearer a's surface
+    verdict = "a" if lead > 0.5 * tol else "b" if lead < -0.5 * tol else "different"
+    return Placements(verdict, worst, int(patch.sum()), to_a, to_b, float(seen.mean()))
 
 
 def validate(distinct: list, src: PoseCloud, tgt: PoseCloud, refiner: "Refiner", L: float, method: str) -> "Alignment":
@@ -493,31 +529,35 @@ def validate(distinct: list, src: PoseCloud, tgt: PoseCloud, refiner: "Refiner",
     best = distinct[0]
     pool = [best] + [h for h in distinct[1:] if h[1] >= AMBIGUOUS_FITNESS * best[1]
                      and h[2] <= max(AMBIGUOUS_RMSE * best[2], best[2] + noise)]
-    tol = SAME_FACTOR * max(best[2], noise)
-    decided = []  # (loser, winner, largest difference): hypotheses a feature ruled out
+    # the same surface within the noise: the finer of the pool's fits sets the scale (a wrong
+    # alignment that fits with more overlap has the larger RMSE)
+    tol = SAME_FACTOR * max(min(h[2] for h in pool), noise)
+    decided = []  # (loser, winner, Placements): hypotheses the data ruled out where the surfaces differ
     while True:  # each pass compares the pool's first with the rest; a loser leaves the pool
         ref, equivalent, different = pool[0], [pool[0]], []
         for h in pool[1:]:
-            verdict, worst = compare_placements(src, tgt, ref[0], h[0], tol, L)
-            if verdict == "same":
+            c = compare_placements(src, tgt, ref[0], h[0], tol, L, refiner.same_side)
+            if c.verdict == "same":
                 equivalent.append(h)
-            elif verdict == "a":
-                decided.append((h, ref, worst))
-            elif verdict == "b":
-                decided.append((ref, h, worst))
+            elif c.verdict == "a":
+                decided.append((h, ref, c))
+            elif c.verdict == "b":
+                decided.append((ref, h, c))
                 break
             else:
-                different.append((h, worst))
+                different.append((h, c))
         else:
             break
         pool = [h for h in pool if not any(h is d[0] for d in decided)]
         pool.sort(key=lambda h: h is not decided[-1][1])  # the winner first
     chosen = min(equivalent, key=lambda h: h[2])  # the same surface: the lowest RMSE is the best converged
-    ruled_out = {id(h[0]) for h in decided}
+    evidence = {id(loser[0]): c.as_dict(L, c.verdict) for loser, _, c in decided}
+    evidence.update({id(h[0]): c.as_dict(L) for h, c in different})
+    ruled_out = {id(h[0]) for h, _, _ in decided}
     hyps = [{"fitness": h[1], "rmse_pct_L": 100.0 * h[2] / L,
              "rotation_from_best_deg": rotation_angle_deg(chosen[0][:3, :3].T @ h[0][:3, :3]),
-             "equivalent": any(h is e for e in equivalent), "chosen": h is chosen,
-             "ruled_out_by_feature": id(h) in ruled_out} for h in distinct]
+             "equivalent": any(h is e for e in equivalent), "chosen": h is chosen, "ruled_out": id(h[0]) in ruled_out,
+             **({"evidence": evidence[id(h[0])]} if id(h[0]) in evidence else {})} for h in distinct]
     r = refiner.residuals(chosen[0])
     median = float(np.median(r)) if len(r) else float("inf")
     a = Alignment(chosen[0], chosen[1], chosen[2], method, "ok", hypotheses=hyps, noise=noise, median=median,
@@ -529,22 +569,25 @@ def validate(distinct: list, src: PoseCloud, tgt: PoseCloud, refiner: "Refiner",
                      f"(at most {MEDIAN_NOISE_FACTOR:g} x the clouds' own {100 * noise_median / L:.4f} % of L between "
                      f"neighbouring stripes: {100 * limit / L:.4f} %)")
     elif different:
-        (h, worst) = different[0]
+        (h, c) = different[0]
         a.status = "ambiguous"
         a.message = (f"two alignments {rotation_angle_deg(chosen[0][:3, :3].T @ h[0][:3, :3]):.1f} degrees apart fit "
                      f"about equally (fitness {chosen[1]:.3f} vs {h[1]:.3f}, RMSE {100 * chosen[2] / L:.3f} vs "
-                     f"{100 * h[2] / L:.3f} % of L) and place different surfaces (up to {100 * worst / L:.2f} % of L "
-                     f"apart, more than {100 * tol / L:.3f} %) that the reference does not tell apart: the "
-                     "overlap does not fix the pose of this (nearly) symmetric object")
+                     f"{100 * h[2] / L:.3f} % of L) and place different surfaces (more than {100 * tol / L:.3f} % of L "
+                     f"apart) that the reference does not tell apart ({c.words(L)}; needs to be nearer one by half "
+                     "that): the overlap does not fix the pose of this (nearly) symmetric object")
     else:
         notes = []
         if len(equivalent) > 1:
             a.symmetry = find_symmetry(chosen[0], [h[0] for h in equivalent if h is not chosen], src, tgt, tol, L)
-            notes.append(f"symmetric: {len(equivalent)} equivalent alignments ({a.symmetry['kind']})")
+            notes.append(f"symmetric: {len(equivalent)} equivalent alignments ({a.symmetry['kind']}: they place the "
+                         f"same surface within {100 * tol / L:.3f} % of L)")
         if decided:
-            worst = max(w for _, _, w in decided)
-            notes.append(f"{len(decided)} alignment(s) fitting about as well ruled out where the surfaces they place "
-                         f"differ (up to {100 * worst / L:.2f} % of L): a feature breaks the symmetry")
+            loser, _, c = max(decided, key=lambda d: d[0][1])  # the best-fitting of those ruled out
+            notes.append(f"{len(decided)} alignment(s) fitting about as well ruled out by the data (the nearest: "
+                         f"{rotation_angle_deg(chosen[0][:3, :3].T @ loser[0][:3, :3]):.1f} degrees away, fitness "
+                         f"{loser[1]:.3f} vs {chosen[1]:.3f}, RMSE {100 * loser[2] / L:.3f} vs {100 * chosen[2] / L:.3f} "
+                         f"% of L): {c.words(L, c.verdict)}")
         a.message = "; ".join(notes)
     return a
 
@@ -580,7 +623,7 @@ def find_symmetry(chosen: np.ndarray, others: list, src: PoseCloud, tgt: PoseClo
     probe[:3, 3] = centre - probe[:3, :3] @ centre
     # not refined: under a continuous symmetry ICP has no pull along it and drifts (the rendered
     # vase of revolution drifted by 2 degrees and was taken for 48-fold)
-    continuous = compare_placements(src, tgt, chosen, chosen @ probe, tol, L)[0] == "same"
+    continuous = compare_placements(src, tgt, chosen, chosen @ probe, tol, L).verdict == "same"
     order = 0 if continuous else max(2, int(round(360.0 / smallest)))
     kind = ("any turn about one axis: a body of revolution" if order == 0
             else f"{order}-fold about one axis")

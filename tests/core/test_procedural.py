@@ -12,7 +12,8 @@ from turntable_scanner.core.triangulate import rotation_about_axis
 from turntable_scanner.core.validate import edge_counts
 
 COARSE = 0.004  # metres between vertices: enough to test, quick to build
-CLOSED = ["vase_revolution", "vase_ribbed20", "column_fluted12_knob", "bar_lying", "relief_plaque"]
+CLOSED = ["vase_revolution", "vase_ribbed20", "vase_ribbed10_uneven", "vase_revolution_mark", "column_fluted12_knob",
+          "bar_lying", "relief_plaque"]
 
 
 def build(name):
@@ -89,6 +90,24 @@ def test_the_knob_breaks_the_fluted_columns_symmetry():
     assert 1.5 < d.max() < 3.5  # a 4 mm knob on a 16 cm column
     assert (d > 0.5).mean() < 0.01  # a small feature: under 1 % of the surface
     assert offset(knob, 30.0, 100) > 1.5
+
+
+def test_the_nearly_symmetric_objects_are_nearly_symmetric():
+    """The uneven ribs: a turn by one rib (36 degrees) nearly places the same surface (most of it
+    within a fraction of the rib depth) but not quite (the ribs' depths and widths differ); the mark
+    on the vase of revolution is a small bump, and any other turn moves only it."""
+    uneven = PR.vase_ribbed_uneven(spacing=0.003)
+    even = PR.vase_ribbed(ribs=10, spacing=0.003)
+    assert offset(even, 36.0, 95) < 0.1  # the valleys are cusps the coarse triangles cut
+    for k in (1, 2, 5):
+        assert 0.1 < offset(uneven, 36.0 * k, 95) < 1.5  # near, not equal
+    assert offset(uneven, 18.0, 95) > 2 * offset(uneven, 36.0, 95)  # half a rib is clearly off
+    mark = PR.vase_revolution_mark(spacing=0.003)
+    plain = PR.vase_revolution(spacing=0.003)
+    d = 100.0 * point_to_mesh(mark.vertices, plain) / mark.longest_axis
+    assert 0.5 < d.max() < 1.2  # a 1.5 mm mark on an 18 cm vase
+    assert (d > 0.2).mean() < 0.005
+    assert offset(mark, 20.0, 100) > 0.5 and offset(mark, 20.0, 99) < 0.05
 
 
 def test_the_bar_lies_down_and_the_relief_is_flat():

@@ -115,8 +115,39 @@ def test_a_small_feature_that_breaks_the_symmetry_is_found():
     tgt, src, true, nominal = pose_clouds(PR.column_fluted_knob(spacing=0.003), "x180", 8.0)
     a = R.register_pair(src, tgt, nominal)
     assert a.status == "ok" and a.symmetry is None, a.message
-    assert any(h["ruled_out_by_feature"] for h in a.hypotheses) and "breaks the symmetry" in a.message
+    assert any(h["ruled_out"] for h in a.hypotheses) and "ruled out by the data" in a.message
     assert errors(a, true, src)["rotation_error_deg"] < 0.2
+
+
+@pytest.mark.parametrize("name,make", [("ribs not all alike", lambda: PR.vase_ribbed_uneven(spacing=0.003)),
+                                       ("a mark on a body of revolution", lambda: PR.vase_revolution_mark(spacing=0.003))])
+def test_nearly_symmetric_objects_merge_with_the_right_alignment(name, make):
+    tgt, src, true, nominal = pose_clouds(make(), "x180", 7.0)
+    a = R.register_pair(src, tgt, nominal)
+    assert a.status == "ok" and a.symmetry is None, (name, a.message)
+    assert errors(a, true, src)["rotation_error_deg"] < 0.2
+
+
+def test_where_the_surfaces_differ_the_data_prefers_the_alignment_it_fits_even_with_less_overlap():
+    """Ten ribs not all alike, the alignment one rib off given the better fitness (as a rendered
+    scan's wrong alignment can have, by a hair): the two place different surfaces, and where they
+    differ the reference lies on the right one's; it is chosen, not called symmetric, and the
+    report says what decided."""
+    tgt, src, true, nominal = pose_clouds(PR.vase_ribbed_uneven(spacing=0.003), "x180", 7.0)
+    L = R.longest_axis(tgt.points)
+    refiner = R.Refiner(src, tgt, L)
+    hyps = R.refine_hypotheses(refiner, R.nominal_hypotheses(src, tgt, nominal))
+    right = min(hyps, key=lambda h: h[2])
+    wrong = min((h for h in hyps if h is not right), key=lambda h: abs(R.rotation_angle_deg(
+        right[0][:3, :3].T @ h[0][:3, :3]) - 36.0))
+    assert abs(R.rotation_angle_deg(right[0][:3, :3].T @ wrong[0][:3, :3]) - 36.0) < 3.0
+    distinct = [(wrong[0], right[1] + 0.001, wrong[2]), right]
+    a = R.validate(distinct, src, tgt, refiner, L, "nominal+icp")
+    assert a.status == "ok" and a.symmetry is None, a.message
+    assert np.array_equal(a.transform, right[0]) and errors(a, true, src)["rotation_error_deg"] < 0.2
+    assert "ruled out by the data" in a.message and "from the kept one's surface" in a.message
+    out = next(h for h in a.hypotheses if h["ruled_out"])
+    assert out["evidence"]["reference_to_kept_pct_L"] < 0.5 * out["evidence"]["reference_to_other_pct_L"]
 
 
 def test_different_surfaces_the_reference_cannot_tell_apart_are_ambiguous():
