@@ -33,6 +33,13 @@ def add_calibrate_parser(sub) -> None:
     c.add_argument("--resolution", type=int, metavar="PCT", help="resolution percentage of the preset's image size")
     c.add_argument("--units", default="auto", choices=("auto", "m", "cm", "mm", "in"), help="the mesh's length unit")
     c.add_argument("--up", default="+Z", choices=("+X", "-X", "+Y", "-Y", "+Z", "-Z"), help="the mesh's up axis")
+    c.add_argument("--poses", default=None, metavar="SPEC",
+                   help="the poses the scan will take, as `scan --poses` (default: the preset's capture.poses): the "
+                        "rig is sized to hold the object in every one of them, as a calibrated scan sizes its one rig")
+    c.add_argument("--pose-seed", type=int, default=0, help="as `scan --pose-seed` (default 0)")
+    c.add_argument("--frames", type=int, metavar="N",
+                   help="the scan's frames a pose, as `scan --frames` (default the preset's): the automatic poses "
+                        "are planned from them")
     c.add_argument("--views", type=int, default=13, help="turntable views of the sweep (default 13)")
     c.add_argument("--sweep", type=float, default=60.0, metavar="DEG",
                    help="the sweep's angles either side of the camera (default 60)")
@@ -57,7 +64,8 @@ def calibrate(args) -> int:
                          None, "MESH/--from")
     if args.source is not None:
         return calibrate_from(args)
-    preset = with_overrides(load_preset(args.preset), **{"capture.resolution_percent": args.resolution})
+    preset = with_overrides(load_preset(args.preset), **{"capture.resolution_percent": args.resolution,
+                                                         "capture.frames": args.frames})
     data, result = run_calibration(args.mesh, args.out, preset, args.engine, args, args.views)
     report(args.out, data, result)
     return 0
@@ -104,25 +112,60 @@ def calibrate_from(args) -> int:
 def run_calibration(mesh_spec: str, out: Path, preset: dict, engine: str, args, views: int = 13):
     """A simulated calibration of the rig `preset` sizes to MESH, rendered by `engine` (raycast,
     eevee, cycles) into `out`: (calibration.json's data, the CalibrationResult). `args` holds the
-    pattern and estimation flags (calibrate's own, or their defaults for `scan --calibrate`)."""
+    pattern and estimation flags (calibrate's own, or their defaults for `scan --calibrate`) and the
+    poses (`--poses`, `--pose-seed`): the rig holds the object in each (core.one_rig), as the
+    calibrated scan's one rig."""
     from ..core.calibration_capture import CapturePlan, pattern_for
     from ..core.calibration_output import calibrate_mesh
-    from ..core.rig_geometry import place_on_turntable
     from .capture import load_checked_mesh
     def flag(name, default):  # scan's args lack calibrate's own flags: their defaults
         value = getattr(args, name, None)
         return default if value is None else value
     mesh, check = load_checked_mesh(mesh_spec, args.up, args.units)
-    _, radius, height = place_on_turntable(mesh)
+    name = "suzanne" if mesh_spec.lower() == "suzanne" else Path(mesh_spec).stem
+    sizing = scan_sizing(mesh, name, preset, flag("poses", None), flag("pose_seed", 0))
+    radius, height = sizing["radius"], sizing["height"]
     plan = CapturePlan(views=views, sweep_deg=flag("sweep", 60.0), laser_max_deg=flag("laser_max", 30.0),
                        **({"held": ()} if flag("no_held", False) else {}))
     pattern = pattern_for(radius, height, flag("columns", 9), flag("rows", 6))
-    name = "suzanne" if mesh_spec.lower() == "suzanne" else Path(mesh_spec).stem
     corners, lens = flag("corners", "subpix"), flag("lens", "k1k2")
     if engine == "raycast":
-        return calibrate_mesh(mesh, out, preset, plan, pattern, check["units"], corners, sys.stderr, name, lens)
+        return calibrate_mesh(mesh, out, preset, plan, pattern, check["units"], corners, sys.stderr, name, lens,
+                              sizing)
     return calibrate_in_blender(mesh_spec, mesh, out, preset, plan, pattern, engine, flag("samples", None),
-                                args.up, check["units"], name, corners, lens)
+                                args.up, check["units"], name, corners, lens, sizing)
+
+
+def scan_sizing(mesh, name: str, preset: dict, poses=None, pose_seed: int = 0) -> dict:
+    """What the one rig of `mesh`'s calibrated scan is sized for (core.one_rig.sizing_record): the
+    poses `scan --poses` plans, the union of their bounding cylinders."""
+    from ..core import one_rig
+    plan = one_rig.pose_plan(mesh, preset, poses, pose_seed)
+    return one_rig.sizing_record(name, preset, poses, pose_seed, plan, one_rig.pose_extents(mesh, plan))
+
+
+def scan_rig(mesh_spec: str, preset: dict, args) -> tuple[float, float] | None:
+    """The one rig (radius, height) a calibrated scan renders every pose with (core.one_rig): with
+    --calibrate the union of the scan's poses (the calibration is made with it); with --calibration
+    the calibration's own rig, once the scan's preset and poses are checked against it (None: a
+    calibration from before one rig for every pose, of a one-pose scan: the pose's own rig)."""
+    from ..core import one_rig
+    from ..core.calibration_output import load_calibration
+    from .capture import load_checked_mesh
+    mesh, _ = load_checked_mesh(mesh_spec, args.up, args.units)
+    name = "suzanne" if mesh_spec.lower() == "suzanne" else Path(mesh_spec).stem
+    mine = scan_sizing(mesh, name, preset, args.poses, args.pose_seed)
+    if args.calibration is None:
+        return mine["radius"], mine["height"]
+    data = load_calibration(args.calibration)[3]
+    size = one_rig.check_calibration_rig(data, mine, args.calibration)
+    rec = data.get("rig_size") or {}
+    if size is not None and (rec.get("object"), rec.get("poses"), rec.get("pose_seed")) != (
+            name, mine["poses"], mine["pose_seed"]):
+        print(f"turntable-scanner: note: the calibration's rig was sized for {rec.get('object')!r} in poses "
+              f"{rec.get('poses')!r} (seed {rec.get('pose_seed')}); {name!r} fits it in every pose and is scanned "
+              "with that rig", file=sys.stderr)
+    return size
 
 
 def add_scan_calibrate_flags(s) -> None:
@@ -161,8 +204,10 @@ def report(out: Path, data: dict, result, stream=None) -> None:
 
 
 def calibrate_in_blender(mesh_spec: str, mesh, out: Path, preset: dict, plan, pattern, engine: str, samples,
-                         up: str, units: str, name: str, corners: str = "subpix", lens: str = "k1k2"):
-    """The capture rendered through the Blender rig (addon.calibration_rig) with `engine`."""
+                         up: str, units: str, name: str, corners: str = "subpix", lens: str = "k1k2",
+                         sizing: dict | None = None):
+    """The capture rendered through the Blender rig (addon.calibration_rig) with `engine`, the rig
+    sized as `sizing` (core.one_rig.sizing_record) says."""
     from ..core.presets import with_overrides
     from . import rig as rigmod
     from .calibration_rig import CALIBRATION_SAMPLES, CalibrationCapture
@@ -172,7 +217,7 @@ def calibrate_in_blender(mesh_spec: str, mesh, out: Path, preset: dict, plan, pa
     ob = (rigmod.mesh_object_from_file("suzanne", up=up) if mesh_spec.lower() == "suzanne"
           else rigmod.object_from_trimesh(mesh, name))
     job = CalibrationCapture(scene, ob, out, preset, plan, pattern, samples or CALIBRATION_SAMPLES, sys.stderr,
-                             name, units, corners, lens)
+                             name, units, corners, lens, rig_size=sizing)
     try:
         job.run()
     except BaseException:

@@ -118,13 +118,17 @@ class CalibrationCapture:
     def __init__(self, scene, ob, out_dir, preset: dict, plan: CapturePlan = CapturePlan(),
                  pattern: ChessboardPattern | None = None, samples: int = CALIBRATION_SAMPLES, progress_stream=None,
                  object_name: str | None = None, units: str = "m", corners: str = "subpix", lens: str = "k1k2",
-                 columns: int = 9, rows: int = 6):
+                 columns: int = 9, rows: int = 6, rig_size: dict | None = None):
+        """`rig_size` (core.one_rig.sizing_record): the rig sized to its radius and height (the union
+        of the scan's poses), recorded in calibration.json; default the object as it is."""
         self.scene, self.ob, self.preset = scene, ob, preset
+        self.rig_size = rig_size
         self.out_dir = Path(out_dir)
         self.units, self.corners, self.lens = units, corners, lens
         self.object_name = object_name or ob.name
-        self.geo = rigmod.create_rig(scene, ob, preset)
-        radius, height = rigmod.object_cylinder(ob)
+        size = None if rig_size is None else (float(rig_size["radius"]), float(rig_size["height"]))
+        self.geo = rigmod.create_rig(scene, ob, preset, size)
+        radius, height = rigmod.object_cylinder(ob) if size is None else size
         self.longest_axis = TriMesh(*rigmod.mesh_arrays(ob)).longest_axis
         self.pattern = (pattern or pattern_for(radius, height, columns, rows)).check()
         self.lasers = list(self.geo.lasers or (self.geo.laser,))
@@ -225,7 +229,7 @@ class CalibrationCapture:
                                 self.longest_axis, self.units, self.corners, self.lens,
                                 {"object": self.object_name, "engine": engine, "lit_samples": self.lit_samples,
                                  "blender": bpy.app.version_string,
-                                 "render_s": round(float(np.sum(self.render_seconds)), 3)})
+                                 "render_s": round(float(np.sum(self.render_seconds)), 3)}, self.rig_size)
 
 
 def capture_from_settings(scene, ob, settings, out_dir) -> CalibrationCapture:
@@ -236,10 +240,23 @@ def capture_from_settings(scene, ob, settings, out_dir) -> CalibrationCapture:
     plan = CapturePlan(views=settings.calib_views, sweep_deg=settings.calib_sweep_deg,
                        laser_max_deg=min(30.0, settings.calib_sweep_deg),
                        held=HELD_VIEWS if settings.calib_held else ())
-    radius, height = rigmod.object_cylinder(ob)
-    pattern = pattern_for(radius, height, settings.calib_columns, settings.calib_rows, settings.calib_square or None)
+    sizing = scan_sizing(ob, preset)
+    pattern = pattern_for(sizing["radius"], sizing["height"], settings.calib_columns, settings.calib_rows,
+                          settings.calib_square or None)
     return CalibrationCapture(scene, ob, out_dir, preset, plan, pattern, settings.calib_samples,
-                              object_name=ob.name)
+                              object_name=ob.name, rig_size=sizing)
+
+
+def scan_sizing(ob, preset: dict) -> dict:
+    """What the Scan's one rig is sized for when it takes this calibration (core.one_rig): the poses
+    the Scan plans for `ob` (the preset's capture.poses, seed 0, as ObjectScan plans them), the
+    union of their bounding cylinders."""
+    from ..core import one_rig
+    from .capture import _turntable_home
+    _turntable_home()
+    mesh = TriMesh(*rigmod.mesh_arrays(ob))
+    plan = one_rig.pose_plan(mesh, preset)
+    return one_rig.sizing_record(ob.name, preset, None, 0, plan, one_rig.pose_extents(mesh, plan))
 
 
 def show_calibration(settings, data: dict, path) -> None:

@@ -44,11 +44,13 @@ class ScanJob:
 
     def __init__(self, scene, ob, out_dir, preset: dict, resume: bool = False, pose_index: int = 0,
                  progress_stream=None, object_name: str | None = None, units: str = "m", truth_pose=None,
-                 pose_info: dict | None = None, steps: range | None = None, merge: bool = False):
+                 pose_info: dict | None = None, steps: range | None = None, merge: bool = False,
+                 rig_size: tuple[float, float] | None = None):
         """`steps`: a chunk (see the module doc): those turntable steps only, nothing fed to the
         reconstruction, scan.json and truth.ply written only where missing (a scan.json found is
         checked as by resume). `merge`: a pose of a multi-pose scan (its frames are detected as the
-        merge detects them: CloudBuilder's `merge`)."""
+        merge detects them: CloudBuilder's `merge`). `rig_size` (radius, height): the rig sized to that
+        cylinder (one rig for every pose of a calibrated scan, core.one_rig)."""
         self.scene, self.ob, self.preset = scene, ob, preset
         self.pose_index = pose_index
         self.out_dir = Path(out_dir)
@@ -56,7 +58,7 @@ class ScanJob:
         self.timer = StageTimer()
         cap = preset["capture"]
         n = int(cap.get("frames", 400))
-        self.geo = rigmod.create_rig(scene, ob, preset)
+        self.geo = rigmod.create_rig(scene, ob, preset, rig_size)
         self.n = n
         # the realistic camera (core.sensor_effects): applied to each rendered frame before it is written
         self.effects = effects_from_preset(preset)
@@ -69,7 +71,9 @@ class ScanJob:
                                   "jpeg": "JPEG 8-bit sRGB"}[self.effects.frame_format],
                   "blender": bpy.app.version_string, "preset": preset.get("name"),
                   **({"texture": cap["texture"]} if cap.get("texture", "none") != "none" else {}),
-                  **({"effects": self.effects.record()} if self.effects.active else {})}
+                  **({"effects": self.effects.record()} if self.effects.active else {}),
+                  **({"rig_size": {"radius": float(rig_size[0]), "height": float(rig_size[1])}}
+                     if rig_size is not None else {})}
         # a calibration error: the rig renders the true geometry, scan.json records a wrong one
         error = calibration_error(preset)
         camera, written, turntable = perturb_calibration(self.geo.camera, lasers, self.geo.turntable, error, units)
@@ -231,9 +235,11 @@ class ObjectScan:
 
     def __init__(self, scene, ob, out_dir, preset: dict, poses=None, pose_seed: int = 0, resume: bool = False,
                  progress_stream=None, object_name: str | None = None, units: str = "m", pose: int | None = None,
-                 steps: range | None = None):
+                 steps: range | None = None, one_rig=None):
         """`pose`: only that pose (default every pose); `steps`: a chunk (see the module doc), only
-        those turntable steps; reconstruct() is not for chunks."""
+        those turntable steps; reconstruct() is not for chunks. `one_rig`: one rig for every pose (a
+        calibrated scan, core.one_rig): a function of the poses' sizing record (core.one_rig.
+        sizing_record) returning the rig's (radius, height), or None for each pose's own rig."""
         from ..core.poses import check_pose_dirs, check_pose_index, parse_spec, plan_poses
         from ..core.scannable import pose_coverage
         self.scene, self.ob, self.preset = scene, ob, preset
@@ -248,6 +254,17 @@ class ObjectScan:
             self.plan = plan_poses(TriMesh(*rigmod.mesh_arrays(ob)), spec, pose_seed, coverage=pose_coverage(preset))
             check_pose_dirs(self.out_dir, len(self.plan))
         check_pose_index(pose, self.n_poses)
+        self.sizing = None
+        if one_rig is not None:
+            from ..core import one_rig as one
+            _turntable_home()
+            mesh = TriMesh(*rigmod.mesh_arrays(ob))
+            plan = self.plan or one.pose_plan(mesh, preset, "1")
+            self.sizing = one.sizing_record(object_name or ob.name, preset, spec, pose_seed, plan,
+                                            one.pose_extents(mesh, plan))
+            size = one_rig(self.sizing)
+            if size is not None:
+                self._job_args["rig_size"] = size
         self._poses = list(range(self.n_poses)) if pose is None else [pose]
         self.jobs: list[ScanJob] = []
         self._start_pose(self._poses[0])
@@ -426,14 +443,15 @@ def reset_scene():
 def scan_file(mesh_spec: str, out_dir, preset: dict, resume: bool = False, progress_stream=None,
               reconstruct: bool = True, up: str = "+Z", units: str = "auto", max_faces: int = MAX_FACES,
               poses=None, pose_seed: int = 0, registration: dict | None = None, pose: int | None = None,
-              steps: range | None = None) -> dict:
+              steps: range | None = None, rig_size: tuple[float, float] | None = None) -> dict:
     """Headless scan of a mesh file (or 'suzanne'): new scene, rig, frames, reconstruction, report.
 
     The mesh is checked first (core.validate: size, units, faces, manifoldness, placement); what was
     found goes into report.json under `input`, its warnings to progress_stream (stderr). `poses` as
     `scan --poses` (core.poses; default the preset's capture.poses): each pose turns and places the
     object before its turn (ObjectScan, the same as the UI's Scan). `pose`, `steps`: render only
-    that chunk, and reconstruct nothing (`scan --pose K --frame-range A:B`)."""
+    that chunk, and reconstruct nothing (`scan --pose K --frame-range A:B`). `rig_size` (radius,
+    height): one rig for every pose, sized to that cylinder (a calibrated scan, core.one_rig)."""
     import sys
     out_dir = Path(out_dir).resolve()
     name = "suzanne" if mesh_spec.lower() == "suzanne" else Path(mesh_spec).stem
@@ -449,14 +467,15 @@ def scan_file(mesh_spec: str, out_dir, preset: dict, resume: bool = False, progr
     colors = mesh_colors(mesh_spec, mesh, preset)
     if preset["capture"].get("engine") == "raycast":
         return _raycast_scan(mesh, name, out_dir, preset, resume, progress_stream, reconstruct, check["units"], extra,
-                             poses, pose_seed, registration, chunk, colors)
+                             poses, pose_seed, registration, chunk, colors, rig_size)
     scene = reset_scene()
     ob = (rigmod.mesh_object_from_file("suzanne", up=up) if mesh_spec.lower() == "suzanne"
           else rigmod.object_from_trimesh(mesh, name))
     if colors is not None:
         rigmod.set_face_colors(ob.data, colors)
     job = ObjectScan(scene, ob, out_dir, preset, poses, pose_seed, resume=resume, progress_stream=progress_stream,
-                     object_name=name, units=check["units"], **chunk)
+                     object_name=name, units=check["units"], **chunk,
+                     **({"one_rig": lambda _: rig_size} if rig_size is not None else {}))
     job.run()
     if not reconstruct:
         return {"scan_dir": str(job.jobs[0].scan_dir), "scan_dirs": [str(j.scan_dir) for j in job.jobs]}
@@ -501,9 +520,10 @@ def load_trimesh(mesh_spec: str, up: str = "+Z") -> TriMesh:
 
 def _raycast_scan(mesh, name, out_dir, preset, resume, progress_stream, reconstruct, units="m", extra=None,
                   poses="1", pose_seed: int = 0, registration: dict | None = None, chunk: dict | None = None,
-                  colors=None):
+                  colors=None, rig_size=None):
     """The analytic renderer (core.simulate) instead of Blender's: same scan contract, no GPU path.
-    `chunk` ({"pose", "steps"}): only those frames (simulate_poses, simulate_scan)."""
+    `chunk` ({"pose", "steps"}): only those frames (simulate_poses, simulate_scan); `rig_size`: one
+    rig for every pose."""
     from ..core.poses import check_pose_index
     from ..core.raycast_render import RaycastSettings
     from ..core.simulate import simulate_poses, simulate_scan
@@ -516,11 +536,11 @@ def _raycast_scan(mesh, name, out_dir, preset, resume, progress_stream, reconstr
         if str(poses).strip() == "1":
             check_pose_index(chunk.get("pose"), 1)
             scans = [simulate_scan(mesh, out_dir, preset, settings, progress_stream=progress_stream, object_name=name,
-                                   resume=resume, units=units, steps=chunk.get("steps"))]
+                                   resume=resume, units=units, steps=chunk.get("steps"), rig_size=rig_size)]
         else:
             scans = simulate_poses(mesh, out_dir, preset, poses, pose_seed, settings=settings,
                                    progress_stream=progress_stream, object_name=name, resume=resume, units=units,
-                                   **chunk)
+                                   rig_size=rig_size, **chunk)
     if not reconstruct:
         return {"scan_dir": str(scans[0].root), "scan_dirs": [str(s.root) for s in scans]}
     source = scans[0].root if len(scans) == 1 else out_dir

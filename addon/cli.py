@@ -400,9 +400,6 @@ def _scan(args) -> int:
     if args.calibration is not None and args.calibrate:
         raise InputError("--calibrate makes the calibration that --calibration names: expected one of them", None,
                          "--calibrate")
-    if args.calibration is not None or args.calibrate:
-        from ..core.calibration_output import check_one_rig
-        check_one_rig(preset, args.poses, args.calibration)
     if spread:
         from ..core import distribute
         steps = int(preset["capture"].get("frames", 400))
@@ -415,7 +412,10 @@ def _scan(args) -> int:
     from .capture import scan_file
 
     def scan_one(spec, out):
-        calibration = args.calibration
+        calibration, rig_size = args.calibration, None
+        if calibration is not None or args.calibrate:  # one rig for every pose (core.one_rig)
+            from .calibrate_cli import scan_rig
+            rig_size = scan_rig(spec, preset, args)
         if args.calibrate:  # the calibration capture first, with the scan's rig
             from .calibrate_cli import calibrate_for_scan
             calibration = calibrate_for_scan(spec, Path(out), preset, args)
@@ -423,7 +423,7 @@ def _scan(args) -> int:
         report = scan_file(spec, out, preset, resume=args.resume, reconstruct=not (args.no_reconstruct or calibrated),
                            up=args.up, units=args.units, max_faces=args.max_faces, poses=args.poses,
                            pose_seed=args.pose_seed, registration=_registration(args), pose=args.pose,
-                           steps=args.frame_range)
+                           steps=args.frame_range, rig_size=rig_size)
         if calibrated:  # the frames rendered with the true rig, scan.json told the calibrated one
             from ..core.pipeline import reconstruct
             from .calibrate_cli import apply_to_scan

@@ -126,10 +126,11 @@ def _link(coll, ob):
     coll.objects.link(ob)
 
 
-def create_rig(scene, ob: bpy.types.Object, preset: dict) -> RigGeometry:
-    """Build turntable, laser and camera around `ob` (placed on the turntable first)."""
+def create_rig(scene, ob: bpy.types.Object, preset: dict, size: tuple[float, float] | None = None) -> RigGeometry:
+    """Build turntable, laser and camera around `ob` (placed on the turntable first); `size`
+    (radius, height): sized to that cylinder instead of the object's (core.one_rig)."""
     place_on_turntable(ob)
-    return apply_rig(scene, ob, preset)
+    return apply_rig(scene, ob, preset, size)
 
 
 def rig_target(scene=None) -> bpy.types.Object | None:
@@ -161,12 +162,13 @@ def object_cylinder(ob: bpy.types.Object) -> tuple[float, float]:
     return float(np.linalg.norm(v[:, :2], axis=1).max()), float(v[:, 2].max() - v[:, 2].min())
 
 
-def apply_rig(scene, ob: bpy.types.Object, preset: dict) -> RigGeometry:
+def apply_rig(scene, ob: bpy.types.Object, preset: dict, size: tuple[float, float] | None = None) -> RigGeometry:
     """Size and place turntable, laser (with its viewport sheet) and camera for `ob`, already on
-    the turntable; the objects are made on first use and updated in place after that."""
+    the turntable (or for the cylinder `size`, radius and height); the objects are made on first
+    use and updated in place after that."""
     from ..core.rig_geometry import image_size
     rig = preset["rig"]
-    radius, height = object_cylinder(ob)
+    radius, height = object_cylinder(ob) if size is None else (float(size[0]), float(size[1]))
     w, h = image_size(preset)
     geo = build_rig(radius, height, w, h, rig)
     coll = ensure_collection(scene)

@@ -22,9 +22,12 @@ class ScanSession:
         against the preset's image size before anything renders."""
         self.scene, self.settings = scene, scene.turntable_scanner
         self.calibration = None if calibration is None else Path(calibration)
-        if self.calibration is not None:
-            _check_calibration(self.calibration, preset)
-        self.job = ObjectScan(scene, ob, out_dir, preset, resume=resume)
+        one_rig = None
+        if self.calibration is not None:  # one rig for every pose, the calibration's (core.one_rig)
+            data = _check_calibration(self.calibration, preset)
+            from ..core.one_rig import check_calibration_rig
+            one_rig = lambda sizing: check_calibration_rig(data, sizing, self.calibration)  # noqa: E731
+        self.job = ObjectScan(scene, ob, out_dir, preset, resume=resume, one_rig=one_rig)
         self.live_preview = live_preview
         self.import_result = import_result
         self.started = time.perf_counter()
@@ -119,18 +122,18 @@ class ScanSession:
         return report
 
 
-def _check_calibration(path: Path, preset: dict) -> None:
-    """A calibration the scan can take: one pose (one rig), its file readable and its image the preset's size."""
+def _check_calibration(path: Path, preset: dict) -> dict:
+    """A calibration the scan can take: its file readable and its image the preset's size; its data
+    (the poses are checked against its rig once planned: core.one_rig.check_calibration_rig)."""
     from ..core.calibration_output import load_calibration
     from ..core.errors import InputError
     from ..core.rig_geometry import image_size
-    from ..core.calibration_output import check_one_rig
-    check_one_rig(preset, path=path)
-    camera, _, _, _ = load_calibration(path)
+    camera, _, _, data = load_calibration(path)
     w, h = image_size(preset)
     if (camera.width, camera.height) != (w, h):
         raise InputError(f"calibrated for {camera.width}x{camera.height} frames, the scan's are {w}x{h}: calibrate "
                          "with the scan's resolution", path, "image")
+    return data
 
 
 def show_report(settings, report: dict, out_dir=None) -> None:

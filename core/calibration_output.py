@@ -36,7 +36,7 @@ def rig_blocks(camera, lasers, turntable, units: str = "m") -> dict:
 
 
 def calibration_dict(result, pattern: ChessboardPattern, frames: list, units: str = "m", scores: dict | None = None,
-                     truth: dict | None = None, source: dict | None = None) -> dict:
+                     truth: dict | None = None, source: dict | None = None, rig_size: dict | None = None) -> dict:
     out = {"format": FORMAT, "version": VERSION, "units": units,
            **rig_blocks(result.camera, result.lasers, result.turntable, units),
            "pattern": pattern.record(),
@@ -46,6 +46,8 @@ def calibration_dict(result, pattern: ChessboardPattern, frames: list, units: st
         out["scores"] = scores
     if truth is not None:
         out["truth"] = truth
+    if rig_size is not None:  # what the rig was sized for (core.one_rig.sizing_record)
+        out["rig_size"] = rig_size
     return out
 
 
@@ -226,13 +228,13 @@ def render_html(data: dict, result, root: Path, width: int, height: int, encodin
 
 def write_calibration(out_dir, result, pattern: ChessboardPattern, frames: list, width: int, height: int,
                       encoding: str = "linear", units: str = "m", scores: dict | None = None, truth: dict | None = None,
-                      source: dict | None = None, frames_root=None) -> dict:
+                      source: dict | None = None, frames_root=None, rig_size: dict | None = None) -> dict:
     """CAL/calibration.json, CAL/default.config.json (FabScanPi), CAL/settings.json (Horus) and
     CAL/calibration.html (its pictures from the frames under `frames_root`, default CAL); returns
     the calibration.json data."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    data = calibration_dict(result, pattern, frames, units, scores, truth, source)
+    data = calibration_dict(result, pattern, frames, units, scores, truth, source, rig_size)
     write_json_atomic(out_dir / CALIBRATION_JSON, data)
     if len(result.lasers) <= 2:
         write_json_atomic(out_dir / "default.config.json", fabscan_config(result, pattern, units))
@@ -244,17 +246,20 @@ def write_calibration(out_dir, result, pattern: ChessboardPattern, frames: list,
 
 def calibrate_mesh(mesh, out_dir, preset: dict, plan: CapturePlan = CapturePlan(), pattern: ChessboardPattern | None = None,
                    units: str = "m", corners: str = "subpix", progress_stream=None, object_name: str = "object",
-                   lens: str = "k1k2"):
+                   lens: str = "k1k2", rig_size: dict | None = None):
     """A simulated calibration with the analytic renderer: the rig sized to `mesh` as `scan` sizes
-    it, the pattern sized to it (or `pattern`), the capture rendered into out_dir/frames (the
-    preset's capture effects applied), calibrated, scored against the rig and written: returns
-    (calibration.json's data, the CalibrationResult)."""
+    it (`rig_size`, core.one_rig.sizing_record: to its radius and height, the union of the scan's
+    poses, recorded in calibration.json), the pattern sized to it (or `pattern`), the capture
+    rendered into out_dir/frames (the preset's capture effects applied), calibrated, scored against
+    the rig and written: returns (calibration.json's data, the CalibrationResult)."""
     from dataclasses import replace
     from .calibration_capture import capture_plan, pattern_for, render_capture
     from .progress import Progress
     from .rig_geometry import build_rig, image_size, place_on_turntable
     from .sensor_effects import effects_from_preset
     placed, radius, height = place_on_turntable(mesh)
+    if rig_size is not None:
+        radius, height = float(rig_size["radius"]), float(rig_size["height"])
     w, h = image_size(preset)
     geo = build_rig(radius, height, w, h, preset["rig"])
     lasers = list(geo.lasers or (geo.laser,))
@@ -266,15 +271,16 @@ def calibrate_mesh(mesh, out_dir, preset: dict, plan: CapturePlan = CapturePlan(
     render_capture(out_dir, frames, pattern, geo.camera, lasers, geo.turntable, effects=fx, held_fill=plan.held_fill,
                    progress=prog)
     return finish_simulated(out_dir, frames, pattern, geo, preset, plan, placed.longest_axis, units, corners, lens,
-                            {"object": object_name, "engine": "raycast"})
+                            {"object": object_name, "engine": "raycast"}, rig_size)
 
 
 def finish_simulated(out_dir, frames: list, pattern: ChessboardPattern, geo, preset: dict, plan: CapturePlan,
                      longest_axis: float, units: str = "m", corners: str = "subpix", lens: str = "k1k2",
-                     source: dict | None = None):
+                     source: dict | None = None, rig_size: dict | None = None):
     """Calibrate from a simulated capture's frames under out_dir (rendered with the rig `geo`, a
     core.rig_geometry.RigGeometry), score against that rig and write the files: (calibration.json's
-    data, the CalibrationResult). `source` names the object and the renderer."""
+    data, the CalibrationResult). `source` names the object and the renderer, `rig_size` what the
+    rig was sized for (core.one_rig)."""
     from .calibration import estimate
     from .calibration_score import score
     from .rig_geometry import image_size
@@ -290,19 +296,8 @@ def finish_simulated(out_dir, frames: list, pattern: ChessboardPattern, geo, pre
         "views": plan.views, "sweep_deg": plan.sweep_deg, "laser_max_deg": plan.laser_max_deg, "held": len(plan.held)},
         "corners": corners, "lens": lens,
         **({"effects": fx.record()} if fx.active else {})}
-    return write_calibration(out_dir, result, pattern, frames, w, h, fx.encoding, units, scores, truth, source), result
-
-
-def check_one_rig(preset: dict, poses=None, path=None) -> None:
-    """A calibration holds for one rig: refuse a scan of several poses (`poses` as `scan --poses`,
-    default the preset's), whose every pose renders with a rig sized to the object as it lies in
-    that pose, before anything renders."""
-    from .poses import parse_spec
-    if parse_spec(preset["capture"].get("poses", 1) if poses is None else poses) != []:
-        raise InputError("a calibration holds for one rig, and each pose of a multi-pose scan renders with a rig "
-                         "sized to the object in that pose (its later poses would not register): expected "
-                         "--poses 1 with --calibration or --calibrate (the default preset scans in automatic poses)",
-                         path, "--poses")
+    return (write_calibration(out_dir, result, pattern, frames, w, h, fx.encoding, units, scores, truth, source,
+                              rig_size=rig_size), result)
 
 
 def apply_calibration(scan_dir, calibration) -> Scan:

@@ -24,9 +24,10 @@ from .validate import frame_ok, remove_stale_temporaries
 def simulate_poses(mesh: TriMesh, out_dir, preset: dict, spec="1", seed: int = 0,
                    settings: RaycastSettings = RaycastSettings(), progress_stream=None, object_name: str = "object",
                    resume: bool = False, units: str = "m", pose: int | None = None,
-                   steps: range | None = None) -> list[Scan]:
+                   steps: range | None = None, rig_size: tuple[float, float] | None = None) -> list[Scan]:
     """Plan the poses (core.poses, `spec` as `scan --poses`) and render each into scan_NN/ (`pose`:
-    only that one; `steps`: a chunk, see simulate_scan)."""
+    only that one; `steps`: a chunk, see simulate_scan). `rig_size` (radius, height): one rig for
+    every pose (a calibrated scan, core.one_rig), instead of each pose's rig sized to it."""
     from .poses import check_pose_dirs, check_pose_index, plan_poses, truth_pose
     from .scannable import pose_coverage
     plan = plan_poses(mesh, spec, seed, coverage=pose_coverage(preset))
@@ -41,14 +42,15 @@ def simulate_poses(mesh: TriMesh, out_dir, preset: dict, spec="1", seed: int = 0
         scans.append(simulate_scan(TriMesh(mesh.vertices @ m[:3, :3].T + m[:3, 3], mesh.faces), out_dir, preset,
                                    settings, p.index, progress_stream, object_name, resume, units,
                                    truth_pose=truth_pose(plan, p.index), pose_info=p.scan_info(), steps=steps,
-                                   progress_label=f"pose {p.index + 1}/{len(plan)}  frame" if len(plan) > 1 else "frame"))
+                                   rig_size=rig_size, progress_label=f"pose {p.index + 1}/{len(plan)}  frame" if len(plan) > 1 else "frame"))
     return scans
 
 
 def simulate_scan(mesh: TriMesh, out_dir, preset: dict, settings: RaycastSettings = RaycastSettings(),
                   pose_index: int = 0, progress_stream=None, object_name: str = "object", resume: bool = False,
                   units: str = "m", truth_pose: np.ndarray | None = None, pose_info: dict | None = None,
-                  steps: range | None = None, progress_label: str = "frame") -> Scan:
+                  steps: range | None = None, progress_label: str = "frame",
+                  rig_size: tuple[float, float] | None = None) -> Scan:
     """Render a full turn of `mesh` into out_dir/scan_NN/ and write out_dir/truth.ply; `units` is the
     mesh's length unit, recorded in scan.json. With resume, frames on disk with a sound header of the
     right size are kept (frames are written atomically, so a killed run leaves whole frames only).
@@ -60,9 +62,14 @@ def simulate_scan(mesh: TriMesh, out_dir, preset: dict, settings: RaycastSetting
     A chunk (`steps`, a range of turntable steps, e.g. from `scan --frame-range A:B`) renders only
     those steps, and writes scan.json and truth.ply only where they are missing (scan.json found is
     checked as by resume): any process can render any chunk, and the frames are the same bytes as
-    one process's, since each frame depends on its index only."""
+    one process's, since each frame depends on its index only.
+
+    `rig_size` (radius, height): the rig sized to that cylinder instead of the object's own (one rig
+    for every pose of a calibrated scan: core.one_rig), recorded as render.rig_size."""
     out_dir = Path(out_dir)
     placed, radius, height = place_on_turntable(mesh)
+    if rig_size is not None:
+        radius, height = float(rig_size[0]), float(rig_size[1])
     w, h = image_size(preset)
     geo = build_rig(radius, height, w, h, preset["rig"])
     n = int(preset["capture"].get("frames", 400))
@@ -86,7 +93,8 @@ def simulate_scan(mesh: TriMesh, out_dir, preset: dict, settings: RaycastSetting
                         **({"ambient": settings.ambient} if settings.ambient != RaycastSettings.ambient else {}),
                         **({"texture": preset["capture"]["texture"]}
                            if preset["capture"].get("texture", "none") != "none" else {}),
-                        **({"effects": fx.record()} if fx.active else {})},
+                        **({"effects": fx.record()} if fx.active else {}),
+                        **({"rig_size": {"radius": radius, "height": height}} if rig_size is not None else {})},
                 truth={"mesh": "../truth.ply", "pose": (np.eye(4) if truth_pose is None else truth_pose).tolist(),
                        **({"calibration": calibration_record(geo.camera, lasers, geo.turntable, error)}
                           if error else {})},

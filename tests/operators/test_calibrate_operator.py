@@ -34,21 +34,29 @@ def test_calibrate_fills_the_table_and_the_scan_uses_it(registered, tmp_path, su
     assert data["source"]["engine"] == "cycles" and len(data["frames"]) == 6
     assert bpy.context.scene.cycles.samples == 1  # the Scan's samples back (the lit frames had 16)
 
-    s.use_calibration = True
+    s.use_calibration, s.poses = True, "2"  # two poses: one rig for both, the calibration's
+    with pytest.raises(RuntimeError, match="rig_size.height': pose 1 \\(x180\\)|rig_size.radius': pose 1 \\(x180\\)"):
+        bpy.ops.scanner.scan()  # calibrated with the object standing only (the panel's poses were 1)
+    assert bpy.ops.scanner.calibrate() == {"FINISHED"}  # calibrated for the two poses now
+    data = json.loads(cal.read_text())
+    assert data["rig_size"]["pose_labels"] == ["identity", "x180"]
     assert bpy.ops.scanner.scan() == {"FINISHED"}
-    scan = json.loads((tmp_path / "ui" / "scan_00" / "scan.json").read_text())
-    assert scan["camera"] == data["camera"] and "calibration" in scan["truth"]
+    for k in (0, 1):
+        scan = json.loads((tmp_path / "ui" / f"scan_{k:02d}" / "scan.json").read_text())
+        assert scan["camera"] == data["camera"] and "calibration" in scan["truth"]
+        assert scan["truth"]["calibration"]["camera"] == data["truth"]["calibration"]["camera"]  # rendered with it
+        assert scan["render"]["rig_size"] == {"radius": data["rig_size"]["radius"], "height": data["rig_size"]["height"]}
     assert s.forward_pct > 0
 
 
-def _small_calibration(path):
-    """A calibration.json of a 100x50 camera: readable, and of another size than any scan here."""
+def _small_calibration(path, width=100, height=50):
+    """A calibration.json of a 100x50 camera (default): readable, and of another size than any scan here."""
     import numpy as np
     from turntable_scanner.core.calibration_output import FORMAT, VERSION, rig_blocks
     from turntable_scanner.core.scan_format import Camera, Laser, Turntable
     m = np.eye(4)
     m[2, 3] = -5.0
-    blocks = rig_blocks(Camera(100, 50, 100.0, 100.0, 50.0, 25.0, (0.0,) * 5, m),
+    blocks = rig_blocks(Camera(width, height, 100.0, 100.0, width / 2, height / 2, (0.0,) * 5, m),
                         [Laser(0, np.array([1.0, 0.0, 0.0]), np.array([1.0, 0.0, 0.0]))], Turntable(1.0, 1.0))
     path.write_text(json.dumps({"format": FORMAT, "version": VERSION, "units": "m", **blocks}))
     return path
@@ -64,15 +72,17 @@ def test_a_calibration_of_another_size_is_refused_before_the_scan_renders(regist
     assert not list((tmp_path / "ui").glob("scan_00/frames/*"))
 
 
-def test_a_calibration_with_automatic_poses_is_refused_before_the_scan_renders(registered, tmp_path, suzanne):
-    """One calibration is one rig; each pose of a multi-pose scan has its own (refused before the
-    calibration's image size is even looked at)."""
+def test_a_calibration_without_its_rig_size_is_refused_for_several_poses(registered, tmp_path, suzanne):
+    """Several poses render with one rig, the calibration's: one that does not record what its rig
+    was sized for (written by an earlier version) is refused before anything renders."""
+    from turntable_scanner.core.rig_geometry import image_size
     suzanne()
     s = _tiny(tmp_path / "ui")
     s.poses = "auto"
-    cal = _small_calibration(tmp_path / "calibration.json")
+    w, h = image_size(s.preset_dict())
+    cal = _small_calibration(tmp_path / "calibration.json", w, h)
     s.calibration_file, s.use_calibration = str(cal), True
-    with pytest.raises(RuntimeError, match="expected --poses 1"):
+    with pytest.raises(RuntimeError, match="does not record the rig it was sized for"):
         bpy.ops.scanner.scan()
     assert not list((tmp_path / "ui").glob("scan_00/frames/*"))
 
