@@ -286,6 +286,14 @@ def _reconstruct_poses(scan_dirs, preset, out_dir, truth_path, progress_stream, 
                 pcs[k].reuse(src_levels)
                 pcs[0].reuse(ref_levels)
             aligns, graph = reg.register_poses(pcs, prior, int(opts["seed"]), pairs={k: d[0] for k, d in done.items()})
+    if opts["mode"] != "report2020" and _refinable(scans):  # a calibrated scan: the plane refined with the poses
+        with timer.stage("register"):
+            refined = _refine_plane(scans, clouds, normals, supports, aligns, prior, int(opts["seed"]))
+        if refined is not None:
+            new, moved, new_aligns, new_graph, record = refined
+            extra = {**extra, "laser_plane_refinement": record}
+            if new is not None:  # kept: the refined clouds, registered again
+                clouds, supports, aligns, graph = new, moved, new_aligns, new_graph
     L = reg.longest_axis(clouds[0].points)
     poses = []
     for d, scan, c, a in zip(scan_dirs, scans, clouds, aligns):
@@ -337,6 +345,41 @@ def _reconstruct_poses(scan_dirs, preset, out_dir, truth_path, progress_stream, 
         return _mesh_and_report(staged.dir, out_dir, pts, nrm, attrs, pose_id, keep, aligns, gaps, scans, scan_dirs,
                                 results, counts, preset, settings, timer, t_start, until, truth_path,
                                 registration_report, extra, support, pool, gaps_to_first)
+
+
+def _refinable(scans) -> bool:
+    """The poses share one rig, a calibrated one (core.one_rig: scan --calibration, --calibrate): its
+    laser plane is refined with the poses (core.plane_refine)."""
+    from .plane_refine import one_rig
+    return len(scans) > 1 and one_rig(scans) and all(
+        (s.source or {}).get("calibration") or (s.render or {}).get("rig_size") for s in scans)
+
+
+def _refine_plane(scans, clouds, normals, supports, aligns, prior, seed):
+    """The laser plane refined jointly with the poses (core.plane_refine) from the registration's
+    alignments (ambiguous poses left out); where the change is kept, the clouds and their stripe
+    support triangulated again and the poses registered again: (clouds, supports, alignments,
+    pose graph, the refinement's record); (None, None, None, None, record) when it is not kept, None
+    when there was nothing to refine with."""
+    from scipy.spatial import cKDTree
+    from . import plane_refine
+    L = reg.longest_axis(clouds[0].points)
+    usable = [a.status in ("ok", "failed") for a in aligns]
+    ref = plane_refine.refine(scans, clouds, normals, [a.transform for a in aligns], usable, L, seed)
+    record = ref.record(scans[0])
+    if not ref.kept:
+        return None if not ref.poses else (None, None, None, None, record)
+    new = [ref.cloud(s, c) for s, c in zip(scans, clouds)]
+    moved = []
+    for sup, old, c in zip(supports, clouds, new):  # support points move with their nearest measured point
+        if sup is None:
+            moved.append(None)
+            continue
+        nn = cKDTree(old.points).query(sup[0], workers=-1)[1]
+        moved.append((sup[0] + (c.points - old.points)[nn], sup[1]))
+    pcs = [reg.PoseCloud(c.points, n, c.frame) for c, n in zip(new, normals)]
+    aligns, graph = reg.register_poses(pcs, prior, seed)
+    return new, moved, aligns, graph, record
 
 
 def _clean_and_pair(pool, scan_dirs, scans, settings, layouts, skip, prior, opts, timer, progress_stream, builders):

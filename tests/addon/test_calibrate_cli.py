@@ -2,6 +2,7 @@
 (analytic renderer, small frames)."""
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -47,13 +48,104 @@ def test_a_calibration_of_another_image_size_is_refused(cal, tmp_path, capsys):
     assert "calibrate with the scan's preset and resolution" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("flags", [["--calibrate"], ["--calibration", "x.json"]])
-def test_a_calibration_of_a_multi_pose_scan_is_refused_before_any_frame(tmp_path, capsys, flags):
-    """Each pose's rig is sized to the object as it lies in that pose: one calibration is one rig."""
+def _rigs(out):
+    """Each pose's rendered rig (truth.calibration) and its rig_size, from scan_NN/scan.json."""
+    scans = [json.loads(p.read_text()) for p in sorted(out.glob("scan_*/scan.json"))]
+    return [(s["truth"]["calibration"], s["render"].get("rig_size")) for s in scans], scans
+
+
+def _same_rig(a, b):
+    assert a["camera"]["fx"] == pytest.approx(b["camera"]["fx"])
+    assert np.allclose(a["camera"]["cam_to_table"], b["camera"]["cam_to_table"])
+    assert all(np.allclose(x["point"], y["point"]) and np.allclose(x["normal"], y["normal"])
+               for x, y in zip(a["lasers"], b["lasers"]))
+
+
+@pytest.fixture(scope="module")
+def two_poses(tmp_path_factory):
+    """`scan suzanne --calibrate --poses 2`, small."""
+    out = tmp_path_factory.mktemp("two") / "s"
+    rc = cli.run(["scan", "suzanne", "--out", str(out), "--engine", "raycast", "--resolution", "25", "--frames", "40",
+                  "--poses", "2", "--calibrate", "--calibration-views", "5"])
+    assert rc in (cli.EXIT_OK, cli.EXIT_FLAGGED)
+    return out
+
+
+def test_a_calibrated_two_pose_scan_renders_every_pose_with_the_one_rig(two_poses):
+    """`scan --calibrate --poses 2`: one rig, sized to hold the object upright and upside down,
+    calibrated once; every pose rendered with it and reconstructed with the calibration; the second
+    pose registers ok."""
+    from turntable_scanner.core.rig_geometry import build_rig
+    out = two_poses
+    calibrated = json.loads((out / "calibration" / "calibration.json").read_text())
+    size = calibrated["rig_size"]
+    assert size["pose_labels"] == ["identity", "x180"] and size["poses"] == "2"
+    assert size["radius"] == max(r for r, _ in size["pose_extents"])
+    assert size["height"] == max(h for _, h in size["pose_extents"])
+    rigs, scans = _rigs(out)
+    assert len(rigs) == 2
+    for truth, rig_size in rigs:
+        _same_rig(truth, calibrated["truth"]["calibration"])  # rendered with the rig that was calibrated
+        assert rig_size == {"radius": size["radius"], "height": size["height"]}
+    geo = build_rig(size["radius"], size["height"], 480, 270, json.loads(json.dumps(calibrated))["rig_size"]["rig"])
+    assert rigs[1][0]["camera"]["fx"] == pytest.approx(geo.camera.fx)
+    assert all(s["camera"] == calibrated["camera"] for s in scans)  # reconstructed with the calibration
+    report = json.loads((out / "report.json").read_text())
+    poses = report["registration"]["poses"]
+    assert [p["status"] for p in poses] == ["reference", "ok"]
+    assert poses[1]["rotation_error_deg"] < 0.5
+    assert report["accuracy"]["forward_pct"] > 99.0
+    assert report["laser_plane_refinement"]["poses_used"] == [1]  # a calibrated plane is checked with the poses
+
+
+def test_a_wrong_laser_plane_is_refined_with_the_poses(two_poses, tmp_path, capsys):
+    """The same frames told the rendered rig with its laser plane 0.3 degrees off
+    (tools/true_rig.py --laser-tilt): the plane is refined from the poses' overlap."""
+    import subprocess
+    import sys
+    from pathlib import Path
+    tool = Path(__file__).resolve().parents[2] / "tools" / "true_rig.py"
+    dst = tmp_path / "tilted"
+    subprocess.run([sys.executable, str(tool), str(two_poses), str(dst), "--laser-tilt", "0.3"], check=True)
+    rc = cli.run(["reconstruct", str(dst)])
+    assert rc in (cli.EXIT_OK, cli.EXIT_FLAGGED), capsys.readouterr().err
+    ref = json.loads((dst / "report.json").read_text())["laser_plane_refinement"]
+    assert ref["kept"] and ref["rms_after_pct_L"] < 0.6 * ref["rms_before_pct_L"]
+    laser = ref["lasers"][0]
+    assert laser["normal_error_deg_before"] == pytest.approx(0.3, abs=1e-6)
+    assert laser["normal_error_deg_after"] < 0.1
+
+
+def test_a_calibration_sized_for_the_automatic_poses_scans_them(cal, tmp_path, capsys):
+    """`calibrate suzanne` (the default preset: automatic poses) then `scan --calibration`: every
+    pose rendered with the calibration's rig."""
     out = tmp_path / "s"
-    rc = cli.run(["scan", "suzanne", "--out", str(out), "--engine", "raycast", "--frames", "8", "--poses", "auto", *flags])
+    rc = cli.run(["scan", "suzanne", "--out", str(out), "--engine", "raycast", "--resolution", "25", "--frames", "40",
+                  "--calibration", str(cal / "calibration.json"), "--no-reconstruct"])
+    assert rc == cli.EXIT_OK, capsys.readouterr().err
+    calibrated = json.loads((cal / "calibration.json").read_text())
+    rigs, _ = _rigs(out)
+    assert len(rigs) == len(calibrated["rig_size"]["pose_labels"]) > 1
+    for truth, _ in rigs:
+        _same_rig(truth, calibrated["truth"]["calibration"])
+
+
+def test_a_pose_that_does_not_fit_the_calibrations_rig_is_refused_before_any_frame(cal, tmp_path, capsys):
+    """A calibration whose rig was sized for Suzanne standing only (`calibrate --poses 1`): in the
+    automatic plan's other poses she does not fit its working volume (the pose is named)."""
+    data = json.loads((cal / "calibration.json").read_text())
+    first = data["rig_size"]["pose_extents"][0]
+    data["rig_size"].update(poses="1", pose_labels=["identity"], pose_extents=[first], radius=first[0],
+                            height=first[1])
+    path = tmp_path / "calibration.json"
+    path.write_text(json.dumps(data))
+    out = tmp_path / "s"
+    rc = cli.run(["scan", "suzanne", "--out", str(out), "--engine", "raycast", "--resolution", "25", "--frames", "8",
+                  "--poses", "auto", "--calibration", str(path)])
     assert rc == cli.EXIT_INPUT
-    assert "expected --poses 1 with --calibration or --calibrate" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert re.search(r"field 'rig_size\.(radius|height)': pose [12] \(\S+\) of 'suzanne' needs", err), err
+    assert "calibrate with this object and --poses auto" in err
     assert not (out / "scan_00").exists()
 
 
