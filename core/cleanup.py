@@ -153,7 +153,8 @@ def self_calibrate(c: Cloud, normals: np.ndarray, scan: Scan, settings: dict, sc
         return c, normals, {"applied": False, "reason": "off (reconstruct.self_calibration false, --no-self-calibration)"}, None
     angle = {f.index: f.angle_deg for f in scan.frames}
     angles = np.array([angle[int(i)] for i in c.frame], float)
-    est = sc.estimate(c.points, normals, c.laser_id, angles, scan, scale, trusted=~c.cut)
+    fit_settings = sc.SelfCalibrationSettings.for_scan(scan)
+    est = sc.estimate(c.points, normals, c.laser_id, angles, scan, scale, trusted=~c.cut, settings=fit_settings)
     if est.note:
         return c, normals, {"applied": False, "reason": f"no estimate: {est.note}"}, None
     before = laser_consistency(c, normals, scan.units)
@@ -161,6 +162,11 @@ def self_calibrate(c: Cloud, normals: np.ndarray, scan: Scan, settings: dict, sc
     common = {"units": scan.units, "gap_median_before": before["gap_median"], "gap_median_before_mm": before["gap_median_mm"],
               "fit_pairs": est.pairs, "fit_gap_median_before": est.cost_before, "fit_gap_median_after": est.cost_after,
               "planes": [p.as_dict(scan.units) for p in est.planes],
+              **({"start_angle_deg": {str(k): v for k, v in est.start_angle_deg.items()}} if fit_settings.start_angle else {}),
+              **({"axis_shift": est.axis_shift.tolist(),
+                  "axis_shift_mm": float(np.linalg.norm(est.axis_shift)) * mm if mm else None}
+                 if est.axis_shift is not None else {}),
+              **({"coarse": est.coarse} if est.coarse else {}),
               "limits": {"apply_ratio": sc.APPLY_RATIO, "warn_tilt_deg": sc.WARN_TILT_DEG, "warn_shift_mm": sc.WARN_SHIFT_MM,
                          "max_tilt_deg": sc.MAX_TILT_DEG, "max_shift_mm": sc.MAX_SHIFT_MM},
               **({} if mm else {"note": f"units '{scan.units}': mm limits read as 1/1000 of a unit"})}
@@ -171,7 +177,9 @@ def self_calibrate(c: Cloud, normals: np.ndarray, scan: Scan, settings: dict, sc
                        f"{est.cost_after * (mm or 1):.4g} {'mm' if mm else scan.units}, not below {sc.APPLY_RATIO:g} x "
                        "(the planes already agree)"), **common}, None
     raw_angles = np.array([angle[int(i)] for i in raw.frame], float)
-    fixed = Cloud(sc.retriangulate(raw.points, raw.laser_id, raw_angles, scan, est.lasers()), raw.viewpoints,
+    fixed = Cloud(sc.retriangulate(raw.points, raw.laser_id, raw_angles, scan, est.lasers(), est.start_angle_deg,
+                                   est.axis_shift),
+                  sc.turned_viewpoints(raw.viewpoints, raw.laser_id, est.start_angle_deg, scan),
                   raw.confidence, raw.laser_id, raw.frame, raw.row, raw.cut)
     fixed, counts = clean_cloud(fixed, settings, scale, link)
     fixed_normals = cloud_normals(fixed, settings, scale)

@@ -143,6 +143,7 @@ def read_capture(src, scan_dir, config=None) -> Scan:
     return Scan(camera=camera, lasers=lasers, turntable=turntable, frames=frames, laser_off=[],
                 encoding="srgb", units="m", render={}, truth=None, root=scan_dir, orient=orient,
                 source={"object": src.name, "scanner": "fabscanpi", "capture": str(src.resolve()), "lasers": sorted(files),
+                        "laser_passes": "separate",  # the server scans laser by laser, each a turn of its own
                         "config": str(cfg_path.resolve()), "pictures_per_turn": n, "pictures_per_turn_from": n_source,
                         "orient_from": "camera.rotate/hflip/vflip" if orient else "frames already turned",
                         "turntable_height_from": "turntable.height" if height is not None else

@@ -87,6 +87,40 @@ def test_a_wrong_plane_comes_back_and_so_does_the_accuracy(scans, tmp_path):
     assert "Two-laser self-calibration (scan_00)" in html and "plane before" in html
 
 
+# laser 1's pass' start angle; the axis' error (m), across the camera's view (along it, the axis trades
+# against the planes' common distance: core.self_calibration)
+START_DEG, AXIS = 12.0, np.array([0.0015, 0.0, 0.0])
+
+
+def test_lasers_in_passes_of_their_own_get_their_start_angle_and_the_axis_back(scans, tmp_path):
+    """A FabScanPi scans each laser in a pass of its own, and the turntable starts each pass where it
+    happens to be: the good scan's laser 1 frames recorded 12 degrees short of where they were, its
+    axis 1.5 mm off, and the lasers marked as separate passes (what the FabScanPi importer writes).
+    The lasers' surfaces lie millimetres apart (beyond the plane fit's reach on its own); the coarse
+    alignment and the fit bring back the turn and the axis and close the gap."""
+    preset, good, _ = scans
+    d = tmp_path / "passes"
+    (d / "scan_00").mkdir(parents=True)
+    (d / "scan_00" / "frames").symlink_to(good / "scan_00" / "frames")
+    shutil.copy(good / "truth.ply", d / "truth.ply")
+    data = json.loads((good / "scan_00" / "scan.json").read_text())
+    for f in data["frames"]:
+        if f["laser"] == 1:
+            f["angle_deg"] -= START_DEG
+    data["turntable"]["center"] = (np.array(data["turntable"]["center"]) + AXIS).tolist()
+    data["source"]["laser_passes"] = "separate"
+    (d / "scan_00" / "scan.json").write_text(json.dumps(data))
+    fixed = reconstruct(d, preset, out_dir=tmp_path / "fixed")
+    f = fixed["self_calibration"][0]
+    assert f["gap_median_before_mm"] > 1.0, f
+    assert f["applied"], f["reason"]
+    assert f["start_angle_deg"]["1"] == pytest.approx(START_DEG, abs=0.1)
+    assert abs(f["axis_shift"][0] + AXIS[0]) < 0.3e-3, f["axis_shift"]
+    assert f["gap_median_after_mm"] < 0.1
+    assert fixed["laser_consistency"]["warning"] is None
+    assert sc.SelfCalibrationSettings.for_scan(load_scan(good / "scan_00")).start_angle is False  # one pass
+
+
 def test_estimate_needs_two_lasers_and_judge_refuses_a_large_or_useless_correction():
     from turntable_scanner.core.scan_format import Camera, Scan, Turntable
     scan = Scan(Camera(64, 48, 60.0, 60.0, 32.0, 24.0), [Laser(0, np.zeros(3), np.array([1.0, 0, 0]))], Turntable(0.1, 0.1), [])
