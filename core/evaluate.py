@@ -75,20 +75,29 @@ def _stats(d: np.ndarray, L: float) -> dict:
     return {**vals, **{f"{k}_pct_L": 100.0 * v / L for k, v in vals.items()}}
 
 
+def mesh_components(mesh: TriMesh) -> tuple[int, np.ndarray]:
+    """(how many connected parts hold faces, the part of each vertex): faces sharing a vertex are
+    one part."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    n, f = len(mesh.vertices), np.asarray(mesh.faces, np.int64)
+    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]]]) if len(f) else np.zeros((0, 2), np.int64)
+    _, label = connected_components(coo_matrix((np.ones(len(e), bool), (e[:, 0], e[:, 1])), shape=(n, n)),
+                                    directed=False)
+    return int(np.unique(label[f.ravel()]).size) if len(f) else 0, label
+
+
 def object_parts(mesh: TriMesh) -> tuple[np.ndarray, dict | None]:
     """(bool per vertex: on a part of the object, the fragments' summary or None). Parts are the
     mesh's connected components (faces sharing a vertex); the smallest of them that together hold
     less than OBJECT_PART_AREA_FRACTION of the area are fragments. Vertices used by no face are not
     on the object. The summary: fragments, vertices, area_pct, largest_area_pct, largest_extent_pct_L,
     farthest_pct_L (a fragment vertex's distance from the object's parts, the farthest)."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
     n, f = len(mesh.vertices), np.asarray(mesh.faces, np.int64)
     if len(f) == 0:
         return np.zeros(n, bool), None
-    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]]])
-    count, label = connected_components(coo_matrix((np.ones(len(e), bool), (e[:, 0], e[:, 1])), shape=(n, n)),
-                                        directed=False)
+    _, label = mesh_components(mesh)
+    count = int(label.max()) + 1
     area = face_areas(mesh)
     share = np.bincount(label[f[:, 0]], area, minlength=count) / max(float(area.sum()), 1e-300)
     used = np.zeros(n, bool)

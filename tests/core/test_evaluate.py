@@ -88,6 +88,9 @@ def test_completeness_on_the_scannable_surface_counts_the_object_not_its_floatin
     res = evaluate(truth, icosphere, scannable=np.ones(len(truth.vertices), bool))
     assert res["backward_scannable_pct"] == 100.0
     assert res["backward_pct"] < 100.0  # every vertex still counts here
+    from turntable_scanner.core.evaluate import mesh_components
+    unused = TriMesh(np.concatenate([truth.vertices, [[1.0, 1.0, 1.0]]]), truth.faces)  # a vertex of no face
+    assert mesh_components(truth)[0] == mesh_components(unused)[0] == 4  # the sphere and three fragments
     frag = res["truth_fragments"]
     assert frag["scannable_vertices"] == 9 and frag["backward_scannable_pct"] == 0.0
     assert frag["backward_scannable_with_fragments_pct"] == pytest.approx(100.0 * len(icosphere.vertices) / len(truth.vertices))
