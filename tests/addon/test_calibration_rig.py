@@ -22,7 +22,7 @@ from turntable_scanner.core.triangulate import project
 def cal(tmp_path_factory):
     out = tmp_path_factory.mktemp("eevee_cal") / "CAL"
     rc = cli.run(["calibrate", "suzanne", "--out", str(out), "--engine", "eevee", "--resolution", "15", "--views", "3",
-                  "--sweep", "30", "--no-held", "--samples", "4"])
+                  "--sweep", "30", "--no-held", "--samples", "4", "--poses", "1"])  # the rig of one pose: the geometry the bounds were set on
     assert rc == cli.EXIT_OK
     return out, json.loads((out / "calibration.json").read_text())
 
