@@ -42,13 +42,9 @@ def pose_plan(mesh: TriMesh, preset: dict, poses=None, seed: int = 0) -> list:
 
 def pose_extents(mesh: TriMesh, plan: list) -> list[tuple[float, float]]:
     """(radius, height) of the object's bounding cylinder about the axis in each pose of `plan`."""
-    out = []
-    for p in plan:
-        v = mesh.vertices @ p.placement[:3, :3].T + p.placement[:3, 3]
-        lo, hi = v.min(axis=0), v.max(axis=0)
-        v = v - np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, lo[2]])
-        out.append((float(np.linalg.norm(v[:, :2], axis=1).max()), float(hi[2] - lo[2])))
-    return out
+    from .rig_geometry import place_on_turntable
+    return [place_on_turntable(TriMesh(mesh.vertices @ p.placement[:3, :3].T + p.placement[:3, 3], mesh.faces))[1:]
+            for p in plan]
 
 
 def rig_size(extents: list[tuple[float, float]]) -> tuple[float, float]:
@@ -86,10 +82,9 @@ def check_calibration_rig(data: dict, mine: dict, path=None) -> tuple[float, flo
                              f"version) and the scan has {n} poses, which render with one rig: calibrate again "
                              f"(`calibrate MESH --poses {mine['poses']}`) or scan with --poses 1", path, "rig_size")
         return None
-    for key in ("image",):
-        if list(rec.get(key) or []) != list(mine[key]):
-            raise InputError(f"differs: the calibration's frames are {rec.get(key)}, the scan's "
-                             f"{mine[key]}: calibrate with the scan's preset and resolution", path, f"rig_size.{key}")
+    if list(rec.get("image") or []) != list(mine["image"]):
+        raise InputError(f"differs: the calibration's frames are {rec.get('image')}, the scan's "
+                         f"{mine['image']}: calibrate with the scan's preset and resolution", path, "rig_size.image")
     for key in GEOMETRY_KEYS:
         a, b = (rec.get("rig") or {}).get(key), mine["rig"][key]
         if a is None or not np.isclose(float(a), float(b)):
